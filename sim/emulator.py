@@ -433,7 +433,7 @@ class Measured:
 
 @dataclass(frozen=True)
 class Event:
-    """A session event to publish (a :class:`runtime.messages.SessionEvent` without stamps)."""
+    """A session event to publish (a :class:`runtime.bus.messages.SessionEvent` without stamps)."""
 
     event: str
     task: str

@@ -100,7 +100,7 @@ def parse_params(items: list[str], planners: list[str]) -> dict[str, dict[str, A
 
 
 def task_success_fn(task: str):
-    """A success function for :func:`runtime.evaluation.leave_one_out` on ``task``."""
+    """A success function for :func:`runtime.planning.evaluation.leave_one_out` on ``task``."""
     from sim.tasks import split_states, task_success
 
     def success(traj, held_out) -> dict[str, Any]:
@@ -123,7 +123,7 @@ def evaluate_tasks(
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Leave-one-out on each task's demonstrations; returns (results for JSON, artefacts
     for figures)."""
-    from runtime.evaluation import leave_one_out
+    from runtime.planning.evaluation import leave_one_out
 
     results: dict[str, Any] = {}
     artefacts: dict[str, Any] = {}
@@ -148,7 +148,7 @@ def evaluate_tasks(
 def load_datasets(args: argparse.Namespace) -> tuple[dict[str, list[Any]], str]:
     """The demonstrations per task: recorded sessions (``--sessions``) or generated ones."""
     if args.sessions:
-        from runtime.learn import load_recorded_demonstrations
+        from runtime.recording.demonstrations import load_recorded_demonstrations
 
         datasets: dict[str, list[Any]] = {}
         for folder in args.sessions:
@@ -171,8 +171,8 @@ def evaluate_letters(
     folder: Path, letters: list[str], planners: list[str], params, progress
 ) -> dict[str, Any]:
     """Leave-one-out on real handwriting: per letter and planner, the error aggregates."""
-    from runtime.datasets import load_letters
-    from runtime.evaluation import leave_one_out
+    from runtime.planning.datasets import load_letters
+    from runtime.planning.evaluation import leave_one_out
 
     results: dict[str, Any] = {}
     for letter in letters:

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from runtime.metrics import time_normalise
 from runtime.planning import Demonstration, get_planner
+from runtime.planning.metrics import time_normalise
 
 AXES = ("x", "y", "z")
 

@@ -1,7 +1,7 @@
 """The master-input emulator node (kind ``master``): the emulated surgeon on the bus.
 
 It plays a session of ``n_demos`` demonstrations of ``task`` (:mod:`sim.tasks`) in real time
-and publishes both hands as :class:`~runtime.messages.MasterPose` on
+and publishes both hands as :class:`~runtime.bus.messages.MasterPose` on
 ``{prefix}/master/{arm}/measured_cp`` at ``rate_hz`` (200 Hz), for the interpolator to track.
 The sequencing is the pure :class:`sim.emulator.Sequencer`; this module only runs it at a
 fixed rate and does the I/O.
@@ -46,9 +46,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from runtime.loop import LoopParams
-from runtime.messages import ARMS, FaultEvent, MasterPose, SessionEvent, SlaveState
-from runtime.node import Node
+from runtime.bus.messages import ARMS, FaultEvent, MasterPose, SessionEvent, SlaveState
+from runtime.bus.node import Node
+from runtime.control.loop import LoopParams
 from sim.emulator import (
     ConsoleMapping,
     Event,

@@ -66,8 +66,8 @@ class _Progress:
 
 def run(args: argparse.Namespace) -> int:
     """``lfd record``: validate, launch, show progress, summarise the recordings."""
-    from runtime.config import ConfigError, load_config
-    from runtime.launch import EXIT_CONFIG, Launcher
+    from runtime.launch.config import ConfigError, load_config
+    from runtime.launch.launcher import EXIT_CONFIG, Launcher
     from runtime.recording import list_sessions
 
     if args.demos < 1:

@@ -1,21 +1,21 @@
 """The slave node (kind ``slave``): the PyBullet instruments of :mod:`sim.instruments` on the bus.
 
-Every tick of a :class:`~runtime.loop.FixedRateLoop` at ``rate_hz`` (1 kHz by default):
+Every tick of a :class:`~runtime.control.loop.FixedRateLoop` at ``rate_hz`` (1 kHz by default):
 
 1. session events (``{prefix}/session/event``, FIFO) are handled: ``reset`` clears a FAULT;
-2. the newest unread :class:`~runtime.messages.Setpoint` of each arm (ring of one on
+2. the newest unread :class:`~runtime.bus.messages.Setpoint` of each arm (ring of one on
    ``{prefix}/slave/{arm}/servo_cp``) is validated and applied by :meth:`SlaveSim.command`
    (workspace box, joint limits, collision of the commanded configuration with the other
    arm); a refused setpoint leaves the arm holding its last valid target;
 3. the watchdog is checked (below);
 4. :meth:`SlaveSim.step` steps the physics once, reads back the measured joints and tips, and
    checks the distance between the instruments (a measured collision holds both arms);
-5. faults of this tick are published as :class:`~runtime.messages.FaultEvent` on
+5. faults of this tick are published as :class:`~runtime.bus.messages.FaultEvent` on
    ``{prefix}/fault/{node}`` (codes ``collision``, ``workspace``, ``joint_limit``), rate-limited
    by :class:`FaultLimiter`: the first occurrence at once, then at most one event per
    ``fault_interval_s`` (1 s) while the fault persists, carrying the number of occurrences;
 6. every ``publish_every`` ticks (default 1: every tick, i.e. 1 kHz), one
-   :class:`~runtime.messages.SlaveState` per arm on ``{prefix}/slave/{arm}/measured_cp``:
+   :class:`~runtime.bus.messages.SlaveState` per arm on ``{prefix}/slave/{arm}/measured_cp``:
    measured tip (read from the tip link), joints and joint velocities, the tip setpoint applied
    in this step (the last accepted target, or the hold), and the operating state; with
    ``publish_setpoint_cp`` also the applied setpoint on ``{prefix}/slave/{arm}/setpoint_cp``.
@@ -30,7 +30,7 @@ to the CRTK operating state ``FAULT`` (in every SlaveState, in the heartbeat and
 ``{prefix}/{node}/operating_state``). In FAULT, setpoints are received and counted
 (``setpoints_ignored``) but not applied.
 
-It resumes only on an explicit reset: a :class:`~runtime.messages.SessionEvent` with
+It resumes only on an explicit reset: a :class:`~runtime.bus.messages.SessionEvent` with
 ``event = "reset"`` on ``{prefix}/session/event`` (any publisher; the launcher's operator, an
 executive, a test). The reset drops setpoints received before it, disarms the watchdog until
 the next setpoint, and returns to ``ENABLED``; the arms keep holding until a new setpoint comes.
@@ -47,8 +47,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from runtime.loop import LoopParams
-from runtime.messages import (
+from runtime.bus.messages import (
     ARMS,
     FaultEvent,
     OperatingState,
@@ -56,7 +55,8 @@ from runtime.messages import (
     Setpoint,
     SlaveState,
 )
-from runtime.node import Node
+from runtime.bus.node import Node
+from runtime.control.loop import LoopParams
 from sim.instruments import COLLISION_METHODS, PortKinematics, SlaveSim, shaft_distance
 from sim.instruments import SlaveState as SimState
 from sim.scene import DEFAULT_SCENE, NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP
@@ -73,7 +73,7 @@ _NOMINAL_LEFT = tuple(float(x) for x in NOMINAL_LEFT_TIP)
 @dataclass(frozen=True)
 class SlaveParams(LoopParams):
     """Parameters of :class:`SlaveNode` (validated before anything starts); loop settings
-    (``rate_hz``, ``spin_us``, ``rt_priority``) from :class:`~runtime.loop.LoopParams`."""
+    (``rate_hz``, ``spin_us``, ``rt_priority``) from :class:`~runtime.control.loop.LoopParams`."""
 
     rate_hz: float = field(
         default=1000.0, metadata={"min": 1.0, "max": 10_000.0, "help": "physics step rate (Hz)"}

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-import runtime.planning
-from runtime.conformance import make_linear_demos
+import runtime.planning.contract
 from runtime.planning import ENTRY_POINT_GROUP, Demonstration, Planner
+from runtime.planning.conformance import make_linear_demos
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -22,7 +22,7 @@ def linear_demos() -> list[Demonstration]:
     """Eight demos (D = 3, K = 3) depending linearly on the initial condition.
 
     Each has its own duration (2-3 s), sample rate (50-80 Hz) and jittered sample times;
-    see :func:`runtime.conformance.make_linear_demos`.
+    see :func:`runtime.planning.conformance.make_linear_demos`.
     """
     return make_linear_demos(n_demos=8, n_dims=3, n_features=3, seed=0, vary_timing=True)
 
@@ -51,7 +51,7 @@ def register_planner(monkeypatch: pytest.MonkeyPatch) -> RegisterPlanner:
     declares a raw entry-point value (e.g. one that fails to import).
     """
     extra: list[EntryPoint] = []
-    real = runtime.planning.entry_points
+    real = runtime.planning.contract.entry_points
 
     def fake_entry_points(**kwargs: str) -> list[EntryPoint]:
         found = list(real(**kwargs))
@@ -70,5 +70,5 @@ def register_planner(monkeypatch: pytest.MonkeyPatch) -> RegisterPlanner:
             value = f"{module_name}:{target.__name__}"
         extra.append(EntryPoint(name=name, value=value, group=ENTRY_POINT_GROUP))
 
-    monkeypatch.setattr(runtime.planning, "entry_points", fake_entry_points)
+    monkeypatch.setattr(runtime.planning.contract, "entry_points", fake_entry_points)
     return register

@@ -1,4 +1,4 @@
-"""Benchmark of the interpolator core (runtime.interpolation): the 1 kHz tick of both arms.
+"""Benchmark of the interpolator core (runtime.control.interpolation): the 1 kHz tick of both arms.
 
 Both arms follow a smooth path with tremor (2 cm, about 0.1 m/s, 70 um at 9-11 Hz) given as
 200 Hz samples, as master poses would arrive. Timed, per tick:
@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 import ruckig
 
-from runtime.interpolation import ArmInterpolator, Interpolator, Limits
-from runtime.messages import Setpoint, encode
+from runtime.bus.messages import Setpoint, encode
+from runtime.control.interpolation import ArmInterpolator, Interpolator, Limits
 
 RATE_HZ = 1000.0
 INPUT_EVERY = 5  # 200 Hz samples

@@ -1,4 +1,4 @@
-"""Benchmark of runtime.loop.FixedRateLoop: lateness, jitter and CPU at 1 kHz.
+"""Benchmark of runtime.control.loop.FixedRateLoop: lateness, jitter and CPU at 1 kHz.
 
 Each configuration (pure sleep, sleep + fixed spin margins, adaptive margin; the kernel's
 default 50 us timer slack or 1 us) runs for ``--seconds`` on an otherwise idle machine, then again
@@ -31,7 +31,7 @@ from typing import Any
 
 from benchlib import machine_info
 
-from runtime.loop import FixedRateLoop, get_timer_slack_ns
+from runtime.control.loop import FixedRateLoop, get_timer_slack_ns
 
 KERNEL_DEFAULT_SLACK_NS = 50_000
 TARGET_P99_NS = 50_000

@@ -1,4 +1,4 @@
-"""Benchmark of runtime.messages: encode and decode throughput of each message kind.
+"""Benchmark of runtime.bus.messages: encode and decode throughput of each message kind.
 
 For each message (a master pose, a setpoint, a slave state, stats, and trajectories of 200
 and 2000 two-arm samples) it times ``encode``, ``decode`` (with the expected class) and, for
@@ -24,7 +24,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from runtime.messages import (
+from runtime.bus.messages import (
     MasterPose,
     Message,
     Setpoint,

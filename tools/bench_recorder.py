@@ -10,11 +10,12 @@ Scenarios (``--scenarios``, all by default):
   rates and the file size.
 - ``peek``: :func:`runtime.recording.peek_header` alone (the publish-time peek of each message).
 - ``callback``: what the recorder's Zenoh callback does per sample, in-process, without Zenoh
-  (build a :class:`runtime.node.RawSample`, push it into a FIFO :class:`runtime.node.RawInbox`).
+  (build a :class:`runtime.bus.node.RawSample`, push it into a FIFO
+  :class:`runtime.bus.node.RawInbox`).
 - ``raw_sub``: the ceiling of the bus path: a bare subscriber process with exactly the
   recorder's callback and a loop that drains the queue but writes nothing.
 - ``bus_batched``, ``bus_unchunked``, ``bus_express``: the real thing: a recorder node process
-  (``python -m runtime.node_main``, record-everything mode; ``bus_unchunked`` with
+  (``python -m runtime.bus.node_main``, record-everything mode; ``bus_unchunked`` with
   ``chunked = false``) receives ``--count`` payloads published as fast as possible by the
   benchmark's own session (congestion control ``block``, so nothing is dropped at the
   sender; Zenoh batching on, or off for ``bus_express``), or at ``--rate`` Hz. The rate is messages
@@ -47,11 +48,11 @@ from typing import Any
 import zenoh
 from benchlib import machine_info
 
-from runtime.keys import Keys
-from runtime.messages import MasterPose, SessionEvent, Stats, decode, encode
-from runtime.node import RawInbox, RawSample
+from runtime.bus.keys import Keys
+from runtime.bus.messages import MasterPose, SessionEvent, Stats, decode, encode
+from runtime.bus.node import RawInbox, RawSample
+from runtime.bus.zenoh_config import ZenohSection
 from runtime.recording import SessionWriter, peek_header, read_session
-from runtime.zenoh_config import ZenohSection
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = (
@@ -261,7 +262,7 @@ class Bench:
         }
         path = self.tmp / f"{self.prefix}.spec.json"
         path.write_text(json.dumps(spec), encoding="utf-8")
-        cmd = [sys.executable, "-m", "runtime.node_main", "--spec", str(path)]
+        cmd = [sys.executable, "-m", "runtime.bus.node_main", "--spec", str(path)]
         proc = Proc(cmd, self.tmp / f"{self.prefix}.rec.log")
         self.wait_alive("rec", proc)
         return proc

@@ -1,8 +1,8 @@
 """Round-trip latency between the benchmark's session and echo node processes over Zenoh.
 
 The benchmark opens the rendezvous session (loopback, multicast off), starts node processes
-with ``python -m runtime.node_main`` exactly as the launcher does, and sends ``--count``
-:class:`~runtime.messages.MasterPose` pings at ``--rate`` Hz on a fixed-rate loop. Each ping
+with ``python -m runtime.bus.node_main`` exactly as the launcher does, and sends ``--count``
+:class:`~runtime.bus.messages.MasterPose` pings at ``--rate`` Hz on a fixed-rate loop. Each ping
 carries its send time in ``stamp_ns`` (``time.monotonic_ns()``, the same clock in every
 process of the host); the echo node decodes, validates and returns it unchanged, and the
 benchmark's callback records ``now - stamp_ns`` when the pong arrives, so a round trip
@@ -45,9 +45,9 @@ import numpy as np
 import zenoh
 from benchlib import machine_info
 
-from runtime.loop import FixedRateLoop
-from runtime.messages import MasterPose, MessageError, decode, encode
-from runtime.zenoh_config import ZenohSection
+from runtime.bus.messages import MasterPose, MessageError, decode, encode
+from runtime.bus.zenoh_config import ZenohSection
+from runtime.control.loop import FixedRateLoop
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = ("raw", "echo", "echo_block", "echo_batched", "echo_direct_cb", "echo_load", "chain2")
@@ -89,7 +89,7 @@ class NodeProc:
         if spec["kind"] == "raw":
             cmd = [sys.executable, __file__, "--raw-echo", str(path)]
         else:
-            cmd = [sys.executable, "-m", "runtime.node_main", "--spec", str(path)]
+            cmd = [sys.executable, "-m", "runtime.bus.node_main", "--spec", str(path)]
         self.proc = subprocess.Popen(
             cmd,
             cwd=REPO,

@@ -3,8 +3,8 @@
 The benchmark opens the rendezvous session (loopback, multicast off), starts an interpolator
 node (``mode = "teleop"``, 1 kHz, defaults) and a slave node (1 kHz, ``publish_every = 1``,
 ``watchdog_s`` 0.5 s so that a stall of a shared machine does not end the run) as
-``python -m runtime.node_main`` processes, exactly as the launcher does, and plays the
-master itself: a :class:`~runtime.messages.MasterPose` per arm at 200 Hz, each stamped at
+``python -m runtime.bus.node_main`` processes, exactly as the launcher does, and plays the
+master itself: a :class:`~runtime.bus.messages.MasterPose` per arm at 200 Hz, each stamped at
 publication (``stamp_ns`` = ``time.monotonic_ns()``, one clock for every process of the host).
 
 The right master steps by ``--step-mm`` every ``--cycle-ms`` (back and forth along x; the
@@ -30,7 +30,7 @@ A step counts only if the chain was at rest before it (the last 20 Setpoints and
 before the step identical) and no sample is missing around the onset (consecutive ``seq``),
 so a sample lost on the benchmark's own link cannot shift an onset.
 
-Also reported, per node: the loop statistics of its last :class:`~runtime.messages.Stats`
+Also reported, per node: the loop statistics of its last :class:`~runtime.bus.messages.Stats`
 (lateness percentiles since the node started; ticks, overruns, late ticks during the run), its
 loop thread's CPU per tick outside the busy-wait (``(cpu_fraction - spin_fraction) / rate``:
 the nodes publish no step or tick time gauge, so this is the closest estimate of the slave's
@@ -64,9 +64,8 @@ import zenoh
 from bench_roundtrip import NodeProc, free_port, wait_alive
 from benchlib import machine_info
 
-from runtime.keys import Keys
-from runtime.loop import FixedRateLoop
-from runtime.messages import (
+from runtime.bus.keys import Keys
+from runtime.bus.messages import (
     ARMS,
     FaultEvent,
     MasterPose,
@@ -77,7 +76,8 @@ from runtime.messages import (
     decode,
     encode,
 )
-from runtime.zenoh_config import ZenohSection
+from runtime.bus.zenoh_config import ZenohSection
+from runtime.control.loop import FixedRateLoop
 from sim.scene import NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP
 
 MASTER_RATE_HZ = 200.0

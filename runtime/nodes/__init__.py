@@ -1,1 +1,4 @@
-"""Node kinds run by the launcher."""
+"""The node kinds of ``runtime`` (thin messaging shells around pure cores): ``echo``, ``ticker``,
+``interpolator``, ``recorder``. May import every lower layer (planning, control, bus,
+recording); never launch or CLI. ``sim`` adds ``slave`` and ``master``.
+"""

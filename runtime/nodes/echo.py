@@ -4,8 +4,8 @@
   on ``{prefix}/{out_key}`` unchanged (same ``seq`` and ``stamp_ns``), after decoding and
   validating it like any node does: the other end of a round-trip latency measurement
   (``tools/bench_roundtrip.py``).
-- :class:`TickerNode` (kind ``ticker``) runs a :class:`~runtime.loop.FixedRateLoop` at
-  ``rate_hz`` and publishes one small :class:`~runtime.messages.Setpoint` per tick on
+- :class:`TickerNode` (kind ``ticker``) runs a :class:`~runtime.control.loop.FixedRateLoop` at
+  ``rate_hz`` and publishes one small :class:`~runtime.bus.messages.Setpoint` per tick on
   ``{prefix}/{out_key}``, plus its loop statistics in Stats: background load for the loop
   benchmark, and a well-behaved (or, with ``fail_after_s``, failing) node for launcher tests.
 """
@@ -16,9 +16,9 @@ import time
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from runtime.loop import FixedRateLoop
-from runtime.messages import Setpoint, message_types
-from runtime.node import Node
+from runtime.bus.messages import Setpoint, message_types
+from runtime.bus.node import Node
+from runtime.control.loop import FixedRateLoop
 
 _KINDS = sorted(message_types())
 

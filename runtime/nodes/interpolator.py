@@ -1,26 +1,27 @@
-"""The interpolator node (kind ``interpolator``): :mod:`runtime.interpolation` on the bus.
+"""The interpolator node (kind ``interpolator``): :mod:`runtime.control.interpolation` on the bus.
 
-A :class:`~runtime.loop.FixedRateLoop` at ``rate_hz`` (1 kHz by default); every tick:
+A :class:`~runtime.control.loop.FixedRateLoop` at ``rate_hz`` (1 kHz by default); every tick:
 
 1. inputs, by ``mode``:
 
-   - ``"teleop"``: the newest unread :class:`~runtime.messages.MasterPose` of each arm (ring of
+   - ``"teleop"``: the newest unread :class:`~runtime.bus.messages.MasterPose` of each arm (ring of
      one on ``{prefix}/master/{arm}/measured_cp``) becomes that arm's target, stamped with its
-     ``stamp_ns`` mapped onto this node's clock (:class:`~runtime.interpolation.StampMapper`:
-     the delivery jitter is removed, replayed poses with old stamps still work). A pose with
-     ``clutch`` pressed is not followed: the arm brakes to rest (``mark_stale``).
-   - ``"trajectory"``: the newest unread :class:`~runtime.messages.TrajectoryMsg` on
+     ``stamp_ns`` mapped onto this node's clock
+     (:class:`~runtime.control.interpolation.StampMapper`: the delivery jitter is
+     removed, replayed poses with old stamps still work). A pose with ``clutch`` pressed is
+     not followed: the arm brakes to rest (``mark_stale``).
+   - ``"trajectory"``: the newest unread :class:`~runtime.bus.messages.TrajectoryMsg` on
      ``{prefix}/interpolator/move_cp`` (both arms in one message) starts at once: each of its
      arms follows its waypoints from the tick that received it (times are seconds from that
      tick). A new trajectory replaces the running one; arms it does not name keep doing what
      they did. Master poses are not subscribed to in this mode.
 
-2. one Ruckig update per active arm (:class:`~runtime.interpolation.Interpolator`);
-3. one :class:`~runtime.messages.Setpoint` per active arm on ``{prefix}/slave/{arm}/servo_cp``
+2. one Ruckig update per active arm (:class:`~runtime.control.interpolation.Interpolator`);
+3. one :class:`~runtime.bus.messages.Setpoint` per active arm on ``{prefix}/slave/{arm}/servo_cp``
    (position, velocity, acceleration from Ruckig; ``source`` = ``teleop``, ``trajectory`` or
    ``hold``; identity orientation, the interpolator is position only);
 4. faults (``invalid_input``, ``workspace``, ``stale_input``, ``ruckig_error``) as
-   :class:`~runtime.messages.FaultEvent` on ``{prefix}/fault/{node}``, rate-limited per arm and
+   :class:`~runtime.bus.messages.FaultEvent` on ``{prefix}/fault/{node}``, rate-limited per arm and
    code (the first at once, then at most one per ``fault_repeat_s`` with the count).
 
 An arm publishes nothing until its first valid input (the slave holds its own pose until
@@ -30,13 +31,13 @@ measured tip (when one arrived in the last second), so the slave is driven smoot
 master's pose instead of being sent a jump; without it, the first setpoint is the first target.
 After that every tick publishes, also while stopping and holding, so the slave's watchdog sees
 a live stream. When the loop skipped ticks (a stall), Ruckig is advanced through them
-(``steps`` of :meth:`~runtime.interpolation.ArmInterpolator.tick`, at most
+(``steps`` of :meth:`~runtime.control.interpolation.ArmInterpolator.tick`, at most
 ``max_catch_up_ticks``, counted in ``catch_up_steps``), so the setpoints stay on the wall
 clock instead of lagging behind the input by the stall. Input that stops for
 ``stale_after_s`` brings the arm to rest within the limits; it resumes from its current state
 when input returns.
 
-Statistics (in :class:`~runtime.messages.Stats` on ``{prefix}/stats/{node}``, 1 Hz): the
+Statistics (in :class:`~runtime.bus.messages.Stats` on ``{prefix}/stats/{node}``, 1 Hz): the
 loop's rate, overruns and lateness; counters ``faults.<code>`` (every occurrence, not rate
 limited), ``ruckig.<Result>`` (Ruckig results over all arms, fallbacks included), ``clutch``,
 ``catch_up_steps``, ``trajectories``, ``trajectory_arms_ignored``, plus the base's
@@ -58,16 +59,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from runtime.interpolation import (
-    ARM_STATES,
-    Interpolator,
-    Limits,
-    SetpointState,
-    StampMapper,
-    Workspace,
-)
-from runtime.loop import LoopParams
-from runtime.messages import (
+from runtime.bus.messages import (
     ARMS,
     FaultEvent,
     MasterPose,
@@ -75,7 +67,16 @@ from runtime.messages import (
     SlaveState,
     TrajectoryMsg,
 )
-from runtime.node import Inbox, Node
+from runtime.bus.node import Inbox, Node
+from runtime.control.interpolation import (
+    ARM_STATES,
+    Interpolator,
+    Limits,
+    SetpointState,
+    StampMapper,
+    Workspace,
+)
+from runtime.control.loop import LoopParams
 
 MEASURED_MAX_AGE_S = 1.0
 """A measured slave tip older than this is not used as the start of the first setpoint."""
@@ -83,7 +84,7 @@ MEASURED_MAX_AGE_S = 1.0
 
 @dataclass(frozen=True)
 class InterpolatorParams(LoopParams):
-    """Parameters of :class:`InterpolatorNode` (see :mod:`runtime.interpolation`)."""
+    """Parameters of :class:`InterpolatorNode` (see :mod:`runtime.control.interpolation`)."""
 
     rate_hz: float = field(
         default=1000.0, metadata={"min": 10.0, "max": 10_000.0, "help": "control rate (Hz)"}

@@ -1,6 +1,6 @@
 """The recorder node (kind ``recorder``): every configured key into MCAP files, crash-safe.
 
-The subscription is raw and FIFO (:meth:`runtime.node.Node.subscribe_raw`, mode ``"fifo"``):
+The subscription is raw and FIFO (:meth:`runtime.bus.node.Node.subscribe_raw`, mode ``"fifo"``):
 Zenoh's callback only stamps the reception time and enqueues the bytes, so nothing is ever
 dropped and no payload is decoded on the way in. The node's loop drains the queue in
 batches, writes each message with :class:`runtime.recording.SessionWriter` and flushes to the
@@ -60,14 +60,10 @@ from typing import Any, ClassVar
 
 import zenoh
 
-from runtime.messages import MessageError, SessionEvent, decode
-from runtime.node import Node, RawInbox, RawSample, params_as_dict
-from runtime.recording import (
-    COMPRESSIONS,
-    RecordingError,
-    SessionWriter,
-    make_session_metadata,
-)
+from runtime.bus.messages import MessageError, SessionEvent, decode
+from runtime.bus.node import Node, RawInbox, RawSample, params_as_dict
+from runtime.recording import RecordingError, SessionWriter, make_session_metadata
+from runtime.recording.format import COMPRESSIONS
 
 _PATTERN_FIELDS = {"index": 0, "task": "task"}
 

@@ -21,8 +21,8 @@ from typing import Any
 
 import zenoh
 
-from runtime.messages import Message, decode
-from runtime.zenoh_config import ZenohSection
+from runtime.bus.messages import Message, decode
+from runtime.bus.zenoh_config import ZenohSection
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -113,7 +113,7 @@ class Bus:
 
 
 class NodeProcess:
-    """One ``python -m runtime.node_main`` process; its stderr goes to a file.
+    """One ``python -m runtime.bus.node_main`` process; its stderr goes to a file.
 
     Parameters
     ----------
@@ -157,7 +157,7 @@ class NodeProcess:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self._log_file = self.log_path.open("wb")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "runtime.node_main", "--spec", str(self.spec_path)],
+            [sys.executable, "-m", "runtime.bus.node_main", "--spec", str(self.spec_path)],
             cwd=REPO,
             env=env,
             stdin=subprocess.DEVNULL,
@@ -197,7 +197,7 @@ class NodeProcess:
 def run_lfd(*args: str, timeout: float) -> subprocess.CompletedProcess[str]:
     """Run ``lfd ARGS...`` in a fresh interpreter (as a user would); output captured."""
     return subprocess.run(
-        [sys.executable, "-m", "runtime.cli", *args],
+        [sys.executable, "-m", "runtime.cli.main", *args],
         capture_output=True,
         text=True,
         timeout=timeout,

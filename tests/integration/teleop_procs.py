@@ -18,9 +18,9 @@ from typing import ClassVar
 import numpy as np
 from node_procs import Bus, wait_until
 
-from runtime.keys import Keys
-from runtime.loop import FixedRateLoop
-from runtime.messages import ARMS, MasterPose, Setpoint, encode
+from runtime.bus.keys import Keys
+from runtime.bus.messages import ARMS, MasterPose, Setpoint, encode
+from runtime.control.loop import FixedRateLoop
 
 PathFn = Callable[[float], dict[str, np.ndarray]]
 """Time since the start of the stream (s) -> setpoint position (3,) per arm to send."""

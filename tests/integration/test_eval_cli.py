@@ -20,7 +20,7 @@ KEYS = {"mean_error", "rms_error", "jerk_planned", "jerk_demonstrated", "plan_ms
 def evaluation(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, str]:
     out = tmp_path_factory.mktemp("eval")
     proc = subprocess.run(
-        [sys.executable, "-m", "runtime.cli", "eval", "--out", str(out)],
+        [sys.executable, "-m", "runtime.cli.main", "eval", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=240,

@@ -16,8 +16,8 @@ import pytest
 from node_procs import Bus, NodeProcess, wait_until
 from teleop_procs import MasterStreamer
 
-from runtime.keys import Keys
-from runtime.messages import FaultEvent, Setpoint, Stats, TrajectoryMsg, encode
+from runtime.bus.keys import Keys
+from runtime.bus.messages import FaultEvent, Setpoint, Stats, TrajectoryMsg, encode
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 
 import pytest
 
-from runtime.node import Node
+from runtime.bus.node import Node
 
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
@@ -202,10 +202,10 @@ class Proc:
 
 @pytest.fixture
 def launches(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
-    """Start ``python -m runtime.launch ...`` / ``runtime.router``; everything is killed after."""
+    """Start ``python -m runtime.cli.launch ...`` or ``runtime.cli.router``; all killed after."""
     started: list[Proc] = []
 
-    def start(*args: str, module: str = "runtime.launch") -> Proc:
+    def start(*args: str, module: str = "runtime.cli.launch") -> Proc:
         env = {"PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])}
         proc = Proc(["-m", module, *args], cwd=tmp_path, env=env)
         started.append(proc)
@@ -421,7 +421,7 @@ def test_a_node_that_never_comes_alive_times_out(
 
 # -- router ---------------------------------------------------------------------------------
 def client_session(endpoint: str, extra: dict[str, Any] | None = None) -> Any:
-    from runtime.zenoh_config import ZenohSection
+    from runtime.bus.zenoh_config import ZenohSection
 
     section = ZenohSection(mode="client", listen=[], connect=[endpoint], extra=extra or {})
     import zenoh
@@ -433,7 +433,7 @@ def test_two_clients_reach_each_other_through_lfd_router(
     tmp_path: Path, launches: Callable[..., Proc]
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = launches("--listen", endpoint, module="runtime.router")
+    router = launches("--listen", endpoint, module="runtime.cli.router")
     router.wait_for("listening on " + re.escape(endpoint))
     received: list[bytes] = []
     alice = client_session(endpoint)
@@ -465,7 +465,7 @@ def test_launch_in_client_mode_through_the_router(
     tmp_path: Path, launches: Callable[..., Proc]
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = launches("--listen", endpoint, module="runtime.router")
+    router = launches("--listen", endpoint, module="runtime.cli.router")
     router.wait_for("listening on")
     path = write_config(
         tmp_path,
@@ -508,7 +508,7 @@ def test_tls_and_password_example_of_the_docs(
     (tmp_path / "users.txt").write_text(doc_block("users.txt"))
     (tmp_path / "teleop.toml").write_text(doc_block("teleop.toml"))
     endpoint = f"tls/127.0.0.1:{free_port()}"
-    router = launches("--config", "router.toml", "--listen", endpoint, module="runtime.router")
+    router = launches("--config", "router.toml", "--listen", endpoint, module="runtime.cli.router")
     router.wait_for("listening on " + re.escape(endpoint))
     common = [f"--set=zenoh.connect=['{endpoint}']", f"--set=system.output='{tmp_path / 'out'}'"]
     launcher = launches("teleop.toml", *common, "--duration", "1", "--quiet")

@@ -17,9 +17,8 @@ import zenoh
 from node_procs import Bus, NodeProcess, wait_until
 from teleop_procs import wait_for
 
-from runtime.keys import Keys
-from runtime.loop import FixedRateLoop
-from runtime.messages import (
+from runtime.bus.keys import Keys
+from runtime.bus.messages import (
     ARMS,
     FaultEvent,
     MasterPose,
@@ -29,6 +28,7 @@ from runtime.messages import (
     decode,
     encode,
 )
+from runtime.control.loop import FixedRateLoop
 from sim.emulator import demo_schedule
 from sim.scene import NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP
 

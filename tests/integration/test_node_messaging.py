@@ -17,8 +17,8 @@ import pytest
 import zenoh
 from node_procs import REPO, Bus, NodeProcess, wait_until
 
-from runtime.messages import Heartbeat, MasterPose, Setpoint, Stats, decode, encode
-from runtime.zenoh_config import ZenohSection
+from runtime.bus.messages import Heartbeat, MasterPose, Setpoint, Stats, decode, encode
+from runtime.bus.zenoh_config import ZenohSection
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -209,7 +209,7 @@ def test_bad_spec_exits_2_naming_the_key(tmp_path: Path) -> None:
         json.dumps({"name": "x", "kind": "ticker", "params": {"rate_hz": -5}}), encoding="utf-8"
     )
     out = subprocess.run(
-        [sys.executable, "-m", "runtime.node_main", "--spec", str(spec)],
+        [sys.executable, "-m", "runtime.bus.node_main", "--spec", str(spec)],
         cwd=REPO,
         capture_output=True,
         text=True,

@@ -14,8 +14,8 @@ import pytest
 import zenoh
 from node_procs import Bus, NodeProcess, wait_until
 
-from runtime.keys import Keys
-from runtime.messages import MasterPose, SessionEvent, Setpoint, Stats, encode
+from runtime.bus.keys import Keys
+from runtime.bus.messages import MasterPose, SessionEvent, Setpoint, Stats, encode
 from runtime.recording import read_session
 
 pytestmark = pytest.mark.timeout(90)

@@ -16,8 +16,8 @@ import zenoh
 from node_procs import Bus, NodeProcess, wait_until
 from teleop_procs import Streamer, after_stalls, wait_for
 
-from runtime.keys import Keys
-from runtime.messages import (
+from runtime.bus.keys import Keys
+from runtime.bus.messages import (
     FaultEvent,
     OperatingState,
     SessionEvent,

@@ -18,8 +18,8 @@ from teleop_procs import (
     wait_for,
 )
 
-from runtime.keys import Keys
-from runtime.messages import ARMS, FaultEvent, OperatingState, Setpoint, SlaveState, Stats
+from runtime.bus.keys import Keys
+from runtime.bus.messages import ARMS, FaultEvent, OperatingState, Setpoint, SlaveState, Stats
 from sim.instruments import PortKinematics, shaft_distance, shaft_length
 from sim.scene import DEFAULT_SCENE, NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP
 
@@ -45,7 +45,7 @@ input velocity is low-pass filtered, velocity_filter_s = 5 ms), then come the in
 slave hop and the wait for the slave's next step (about 1-2 ms, tools/bench_teleop.py)."""
 TRACK_MEDIAN_TOLERANCE = 1e-3
 """Median |measured tip - master path at (stamp - EXPECTED_DELAY_S)| (m): the interpolator's
-horizon (80 ms) cuts the circle's curvature by ~0.5 mm (docs of runtime.interpolation,
+horizon (80 ms) cuts the circle's curvature by ~0.5 mm (docs of runtime.control.interpolation,
 tests/unit/test_interpolation.py), plus a few ms of delay at 6.3 cm/s (0.06 mm/ms)."""
 TRACK_P95_TOLERANCE = 3e-3
 """95th percentile of that error (m): as above, plus the lag after a stall of the loaded

@@ -1,4 +1,4 @@
-"""Property tests of runtime.messages: every valid message survives a round trip, and no
+"""Property tests of runtime.bus.messages: every valid message survives a round trip, and no
 payload, however broken, raises anything but MessageError."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from runtime.messages import (
+from runtime.bus.messages import (
     ARMS,
     FAULT_CODES,
     OPERATING_STATES,

@@ -12,9 +12,10 @@ from typing import ClassVar
 
 import pytest
 
-import runtime.launch
-from runtime.config import ConfigError, LaunchConfig, load_config, parse_override
-from runtime.node import Node
+import runtime.cli.launch
+import runtime.launch.launcher
+from runtime.bus.node import Node
+from runtime.launch.config import ConfigError, LaunchConfig, load_config, parse_override
 from runtime.planning import available_planners
 
 REPO = Path(__file__).resolve().parents[2]
@@ -413,7 +414,7 @@ def test_launch_of_a_bad_file_exits_2_and_creates_nothing(tmp_path: Path) -> Non
     out = tmp_path / "out"
     path = write(tmp_path, BAD.format(out=out))
     proc = subprocess.run(
-        [sys.executable, "-m", "runtime.launch", str(path), "--duration", "1"],
+        [sys.executable, "-m", "runtime.cli.launch", str(path), "--duration", "1"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -435,12 +436,12 @@ def test_launch_of_a_bad_file_never_spawns_a_process(
         spawned.append(args)
         raise AssertionError("a process was started")
 
-    monkeypatch.setattr(runtime.launch.subprocess, "Popen", no_popen)
+    monkeypatch.setattr(runtime.launch.launcher.subprocess, "Popen", no_popen)
     path = write(tmp_path, BAD.format(out=tmp_path / "out"))
     args = argparse.Namespace(
         config=path, overrides=["a.rate_hz=5"], duration=None, quiet=True, check=False
     )
-    assert runtime.launch.run(args) == runtime.launch.EXIT_CONFIG
+    assert runtime.cli.launch.run(args) == runtime.launch.launcher.EXIT_CONFIG
     assert spawned == []
     err = capsys.readouterr().err
     assert "1 error(s)" in err and "nodes.b.kind" in err  # the override fixed nodes.a
@@ -453,7 +454,7 @@ def test_launch_check_prints_the_resolved_config(
     args = argparse.Namespace(
         config=path, overrides=["slow.rate_hz=20"], duration=None, quiet=True, check=True
     )
-    assert runtime.launch.run(args) == 0
+    assert runtime.cli.launch.run(args) == 0
     resolved = json.loads(capsys.readouterr().out)
     assert resolved["nodes"]["slow"]["rate_hz"] == 20.0
     assert resolved["nodes"]["fast"]["kind"] == "ticker"

@@ -8,7 +8,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from runtime.conformance import check_planner, make_linear_demos
 from runtime.planning import (
     ENTRY_POINT_GROUP,
     Planner,
@@ -20,6 +19,7 @@ from runtime.planning import (
     resample_normalised,
     validate_demonstrations,
 )
+from runtime.planning.conformance import check_planner, make_linear_demos
 
 
 @pytest.mark.parametrize("name", sorted(available_planners()))

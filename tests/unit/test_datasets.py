@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.datasets import DatasetError, letters_available, load_letters
 from runtime.planning import PlanningError
+from runtime.planning.datasets import DatasetError, letters_available, load_letters
 
 REPO_COPY = Path(__file__).resolve().parents[1] / "data" / "letters2d"
 

@@ -364,7 +364,7 @@ def test_letters_leave_one_out(letters_dir: Path, letter: str) -> None:
 
 
 def test_demo_smoothing_lowers_the_plan_jerk_and_keeps_the_end_points() -> None:
-    from runtime.metrics import jerk_norm
+    from runtime.planning.metrics import jerk_norm
     from sim.tasks import generate_demonstrations
 
     demos = generate_demonstrations("touch_and_return", n_demos=9, seed=0)

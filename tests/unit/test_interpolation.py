@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import ruckig
 
-from runtime.interpolation import (
+from runtime.control.interpolation import (
     DEFAULT_WORKSPACE,
     RUCKIG_ERRORS,
     RUCKIG_RESULTS,
@@ -637,7 +637,7 @@ def test_a_master_leaving_the_workspace_stops_the_setpoint_at_the_wall() -> None
 
 
 def test_node_params_defaults_and_errors() -> None:
-    from runtime.node import build_params
+    from runtime.bus.node import build_params
     from runtime.nodes.interpolator import InterpolatorNode, InterpolatorParams
 
     assert InterpolatorNode.kind == "interpolator" and InterpolatorNode.Params is InterpolatorParams

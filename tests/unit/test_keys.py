@@ -1,12 +1,12 @@
-"""Tests of runtime.keys: every key expression, validation and the key -> message type map."""
+"""Tests of runtime.bus.keys: every key expression, validation and the key -> message type map."""
 
 from __future__ import annotations
 
 import pytest
 import zenoh
 
-from runtime.keys import DEFAULT_PREFIX, KeyExprError, Keys, check_node_name
-from runtime.messages import (
+from runtime.bus.keys import DEFAULT_PREFIX, KeyExprError, Keys, check_node_name
+from runtime.bus.messages import (
     Ack,
     FaultEvent,
     Heartbeat,

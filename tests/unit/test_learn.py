@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.learn import (
+from runtime.bus.messages import SlaveState, encode
+from runtime.recording import SessionWriter, make_session_metadata, read_session
+from runtime.recording.demonstrations import (
     SessionDataError,
     demonstration_from_session,
     learned_arms,
     load_recorded_demonstrations,
 )
-from runtime.messages import SlaveState, encode
-from runtime.recording import SessionWriter, make_session_metadata, read_session
 
 
 def _write_demo(
@@ -100,7 +100,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def test_the_shipped_learn_config_is_valid() -> None:
-    from runtime.learn import read_learn_config
+    from runtime.cli.learn import read_learn_config
     from runtime.planning import get_planner
 
     conf = read_learn_config(REPO / "configs" / "learn.toml")
@@ -119,7 +119,7 @@ def test_the_shipped_learn_config_is_valid() -> None:
     ],
 )
 def test_learn_config_errors_name_the_file_and_key(tmp_path: Path, text: str, message: str) -> None:
-    from runtime.learn import read_learn_config
+    from runtime.cli.learn import read_learn_config
 
     path = tmp_path / "bad.toml"
     path.write_text(text)

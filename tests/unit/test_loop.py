@@ -1,4 +1,4 @@
-"""Tests of runtime.loop: the schedule, re-synchronisation and statistics on a manual clock,
+"""Tests of runtime.control.loop: the schedule, re-synchronisation and statistics on a manual clock,
 plus a few loose real-time checks."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from runtime.loop import (
+from runtime.control.loop import (
     FixedRateLoop,
     LogHistogram,
     LoopStatsSnapshot,

@@ -1,4 +1,4 @@
-"""Tests of runtime.messages: wire layout, every decode error reason, construction checks and
+"""Tests of runtime.bus.messages: wire layout, every decode error reason, construction checks and
 the RejectCounter."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from runtime.messages import (
+from runtime.bus.messages import (
     REASONS,
     SCHEMA_VERSION,
     Ack,
@@ -394,7 +394,7 @@ def test_ok_plan_reply_needs_a_trajectory() -> None:
 
 
 def test_stats_from_loop_snapshot() -> None:
-    from runtime.loop import FixedRateLoop, ManualClock
+    from runtime.control.loop import FixedRateLoop, ManualClock
 
     loop = FixedRateLoop(500.0, clock=ManualClock(), spin_us=0, timer_slack_ns=None)
     for _ in range(3):
@@ -508,7 +508,7 @@ def test_protocol_doc_lists_every_kind_and_field() -> None:
 
 
 def test_protocol_doc_lists_every_key() -> None:
-    from runtime.keys import Keys
+    from runtime.bus.keys import Keys
 
     text = PROTOCOL.read_text(encoding="utf-8")
     k = Keys("PREFIX")
@@ -544,7 +544,7 @@ def test_protocol_doc_example_bytes() -> None:
 
 
 def test_protocol_doc_lists_every_reason_and_closed_set() -> None:
-    from runtime.messages import OPERATING_STATES, SESSION_EVENTS, SEVERITIES
+    from runtime.bus.messages import OPERATING_STATES, SESSION_EVENTS, SEVERITIES
 
     text = PROTOCOL.read_text(encoding="utf-8")
     table = text.split("## Invalid payloads")[1]

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from runtime.metrics import jerk_norm, mean_error, rms_error, time_normalise
+from runtime.planning.metrics import jerk_norm, mean_error, rms_error, time_normalise
 
 
 def test_mean_error_is_the_papers_rms_and_rms_is_the_true_one() -> None:

@@ -22,10 +22,10 @@ import msgpack
 import pytest
 import zenoh
 
-import runtime.node
-import runtime.node_main as node_main
-from runtime.messages import MasterPose, MessageError, Setpoint, Stats, decode, encode
-from runtime.node import (
+import runtime.bus.node
+import runtime.bus.node_main as node_main
+from runtime.bus.messages import MasterPose, MessageError, Setpoint, Stats, decode, encode
+from runtime.bus.node import (
     ENTRY_POINT_GROUP,
     Inbox,
     Node,
@@ -39,9 +39,9 @@ from runtime.node import (
     get_node_kind,
     params_as_dict,
 )
-from runtime.node_main import SpecError, build_node, load_spec
+from runtime.bus.node_main import SpecError, build_node, load_spec
+from runtime.bus.zenoh_config import ZenohSection
 from runtime.nodes.echo import EchoNode, EchoParams, TickerNode
-from runtime.zenoh_config import ZenohSection
 
 # ------------------------------------------------------------------------------ parameters
 
@@ -154,7 +154,7 @@ def test_builtin_kinds_are_registered() -> None:
         ("nope", "unknown node kind 'nope'; known kinds: "),
         ("no_such_module_xyz:Thing", "cannot load"),
         ("runtime.nodes.echo:Missing", "cannot load"),
-        ("runtime.nodes.echo:EchoParams", "not a runtime.node.Node subclass"),
+        ("runtime.nodes.echo:EchoParams", "not a runtime.bus.node.Node subclass"),
         ("", "expected a name"),
     ],
 )
@@ -165,7 +165,7 @@ def test_get_node_kind_errors(name: str, fragment: str) -> None:
 
 
 def test_broken_entry_point_is_skipped(monkeypatch: pytest.MonkeyPatch) -> None:
-    real = runtime.node.entry_points
+    real = runtime.bus.node.entry_points
     module = types.ModuleType("lfd_test_nodes_mod")
     module.NotANode = object  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "lfd_test_nodes_mod", module)
@@ -178,7 +178,7 @@ def test_broken_entry_point_is_skipped(monkeypatch: pytest.MonkeyPatch) -> None:
         found = list(real(**kwargs))
         return found + extra if kwargs.get("group") == ENTRY_POINT_GROUP else found
 
-    monkeypatch.setattr(runtime.node, "entry_points", fake)
+    monkeypatch.setattr(runtime.bus.node, "entry_points", fake)
     assert "echo" in available_node_kinds() and "ghost" not in available_node_kinds()
     assert {"ghost", "plain"} <= set(broken_node_kinds())
     with pytest.raises(ValueError, match="registered but failed to load"):
@@ -312,7 +312,7 @@ def test_log_lines_carry_the_node_name(capsys: pytest.CaptureFixture[str]) -> No
     try:
         log = configure_logging("slave7", "INFO")
         log.info("hello")
-        logging.getLogger("runtime.loop").warning("from a library")
+        logging.getLogger("runtime.control.loop").warning("from a library")
         logging.getLogger("slave7").debug("hidden")
     finally:
         for h in list(root.handlers):
@@ -322,7 +322,7 @@ def test_log_lines_carry_the_node_name(capsys: pytest.CaptureFixture[str]) -> No
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 2
     assert lines[0].split()[2:] == ["slave7", "INFO", "hello"]
-    assert lines[1].split()[2] == "slave7.runtime.loop"
+    assert lines[1].split()[2] == "slave7.runtime.control.loop"
 
 
 # ------------------------------------------------------------------------------ lifecycle

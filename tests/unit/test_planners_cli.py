@@ -7,7 +7,7 @@ import sys
 
 def test_planners_json_lists_the_builtins_with_their_parameters() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "runtime.cli", "planners", "--json"],
+        [sys.executable, "-m", "runtime.cli.main", "planners", "--json"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -24,7 +24,7 @@ def test_planners_json_lists_the_builtins_with_their_parameters() -> None:
 
 def test_planners_table_names_each_planner_and_parameter() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "runtime.cli", "planners"],
+        [sys.executable, "-m", "runtime.cli.main", "planners"],
         capture_output=True,
         text=True,
         timeout=60,

@@ -183,7 +183,7 @@ def test_third_party_planner_found_at_runtime(register_planner) -> None:  # type
 def test_broken_plugin_is_skipped_and_reported(register_planner, caplog) -> None:  # type: ignore[no-untyped-def]
     register_planner("ghost", "lfd_no_such_module_xyz:Ghost")
     register_planner("notaplanner", "json:dumps")
-    with caplog.at_level(logging.WARNING, logger="runtime.planning"):
+    with caplog.at_level(logging.WARNING, logger="runtime.planning.contract"):
         planners = available_planners()
     assert "ghost" not in planners and "nearest" in planners
     broken = broken_planners()

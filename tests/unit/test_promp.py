@@ -8,8 +8,6 @@ import numpy as np
 import pytest
 
 from plugins.promp import ProMPPlanner, fit_weights, rbf_basis
-from runtime.conformance import reproduction_error
-from runtime.datasets import load_letters
 from runtime.planning import (
     Demonstration,
     NotFittedError,
@@ -18,6 +16,8 @@ from runtime.planning import (
     normalised_phase,
     resample_normalised,
 )
+from runtime.planning.conformance import reproduction_error
+from runtime.planning.datasets import load_letters
 
 
 def _spread(demos: list[Demonstration], n: int = 200) -> float:

@@ -16,8 +16,8 @@ import msgpack
 import pytest
 from mcap.reader import make_reader
 
-from runtime.keys import Keys
-from runtime.messages import (
+from runtime.bus.keys import Keys
+from runtime.bus.messages import (
     MasterPose,
     SessionEvent,
     Setpoint,
@@ -131,7 +131,7 @@ def test_round_trip_read_back_in_a_fresh_process(tmp_path: Path, chunked: bool) 
 
     # The same through `lfd inspect --json`, also in a fresh process.
     proc = subprocess.run(
-        [sys.executable, "-m", "runtime.cli", "inspect", "--json", str(path)],
+        [sys.executable, "-m", "runtime.cli.main", "inspect", "--json", str(path)],
         capture_output=True, text=True, timeout=60, cwd=REPO,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
@@ -432,7 +432,7 @@ def test_a_corrupt_chunk_is_skipped_and_counted_when_scanning(tmp_path: Path) ->
 def test_lfd_inspect_text_and_json_over_a_folder(tmp_path: Path, capsys) -> None:
     import argparse
 
-    from runtime import inspect_cli
+    from runtime.cli import inspect as inspect_cli
 
     folder = tmp_path / "sessions"
     meta = make_session_metadata(node="rec", prefix="lfd", task="touch_and_return", demo_index=0)

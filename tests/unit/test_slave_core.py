@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from runtime.node import build_params
+from runtime.bus.node import build_params
 from sim.slave import FaultLimiter, SlaveParams, Watchdog
 
 # ------------------------------------------------------------------------- FaultLimiter

@@ -7,7 +7,12 @@ import json
 import pytest
 import zenoh
 
-from runtime.zenoh_config import ZenohSection, check_endpoint, is_loopback_endpoint, zenoh_config
+from runtime.bus.zenoh_config import (
+    ZenohSection,
+    check_endpoint,
+    is_loopback_endpoint,
+    zenoh_config,
+)
 
 
 def _get(conf: zenoh.Config, path: str) -> object:

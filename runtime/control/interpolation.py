@@ -64,7 +64,7 @@ States of an arm (:data:`ARM_STATES`):
 - ``holding``: at rest (after stopping, after the end of a trajectory, or after a Ruckig
   failure that no fallback could handle): the same position, zero velocity, every tick.
 
-Faults (codes of :data:`runtime.messages.FAULT_CODES`): a target with NaN/inf
+Faults (codes of :data:`runtime.bus.messages.FAULT_CODES`): a target with NaN/inf
 (``invalid_input``) or outside the workspace box (``workspace``) is refused and the arm keeps
 following its last valid target (at rest, the setpoint does not move); a Ruckig failure
 (``ruckig_error``) is handled per tick by falling back, in order, to the last target Ruckig

@@ -78,7 +78,7 @@ def router_config(
     """
     import zenoh
 
-    from runtime.zenoh_config import ZenohSection, check_endpoint
+    from runtime.bus.zenoh_config import ZenohSection, check_endpoint
 
     for i, endpoint in enumerate(listen or []):
         check_endpoint(endpoint, f"--listen[{i}]")
@@ -170,8 +170,8 @@ def _report_transports(session: Any, known: dict[str, str]) -> dict[str, str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m runtime.router``: the same as ``lfd router``."""
-    from runtime.cli import module_main
+    """``python -m runtime.cli.router``: the same as ``lfd router``."""
+    from runtime.cli.main import module_main
 
     return module_main(sys.modules[__name__], "lfd router", argv)
 

@@ -829,7 +829,7 @@ class Ack(Message):
 class Stats(Message):
     """Statistics of one node, published at 1 Hz.
 
-    The loop fields mirror :class:`runtime.loop.LoopStatsSnapshot`; a node without a
+    The loop fields mirror :class:`runtime.control.loop.LoopStatsSnapshot`; a node without a
     fixed-rate loop leaves them at 0.
 
     Parameters
@@ -881,7 +881,7 @@ class Stats(Message):
         gauges: Mapping[str, float] | None = None,
         seq: int = 0,
     ) -> Stats:
-        """Build from a :class:`runtime.loop.LoopStatsSnapshot` (or ``None``: no loop).
+        """Build from a :class:`runtime.control.loop.LoopStatsSnapshot` (or ``None``: no loop).
 
         ``cpu_fraction`` and ``spin_fraction`` of the snapshot are added to ``gauges``.
         """

@@ -24,13 +24,13 @@ dataclass, registered in the entry-point group ``lfd.nodes``::
 Lifecycle (:meth:`Node.main`)
 -----------------------------
 1. SIGINT and SIGTERM handlers are installed; they only set :attr:`Node.stopping`.
-2. The Zenoh session is opened from ``context.zenoh`` (see :mod:`runtime.zenoh_config`).
+2. The Zenoh session is opened from ``context.zenoh`` (see :mod:`runtime.bus.zenoh_config`).
 3. The heartbeat and stats publishers are declared, then :meth:`Node.setup` declares the
    node's own publishers and subscribers.
 4. The liveliness token ``keys.alive(name)`` is declared: *alive means set up* (every
    subscriber exists), so a launcher waiting on liveliness may start the next node.
-5. A background thread publishes :class:`~runtime.messages.Heartbeat` on
-   ``keys.heartbeat(name)`` and :class:`~runtime.messages.Stats` on ``keys.stats(name)`` at
+5. A background thread publishes :class:`~runtime.bus.messages.Heartbeat` on
+   ``keys.heartbeat(name)`` and :class:`~runtime.bus.messages.Stats` on ``keys.stats(name)`` at
    ``heartbeat_hz`` (1 Hz). ``Stats.counters`` holds the node's counters (see
    :meth:`Node.counters`), including rejected payloads per key and reason.
 6. :meth:`Node.run` runs until :attr:`Node.stopping` is set (default: just waits).
@@ -43,10 +43,10 @@ Lifecycle (:meth:`Node.main`)
 Subscriptions
 -------------
 Zenoh calls the node's callback on its own thread; the callback decodes and validates the
-payload (:func:`runtime.messages.decode`) and only enqueues the message. Decoding there means
+payload (:func:`runtime.bus.messages.decode`) and only enqueues the message. Decoding there means
 the control loop receives ready-made messages and that an invalid payload is counted on
 arrival even if the node never reads that inbox. An invalid payload (not msgpack, wrong kind,
-missing field, NaN, ...) is counted by a :class:`~runtime.messages.RejectCounter` under its key
+missing field, NaN, ...) is counted by a :class:`~runtime.bus.messages.RejectCounter` under its key
 and reason, logged with rate limiting, and dropped; the node never dies on it.
 
 - ``mode="latest"``: a ring of one. :attr:`Inbox.latest` is the newest valid message (sticky),
@@ -62,7 +62,7 @@ Logging
 -------
 :func:`configure_logging` sends every record to stderr as
 ``%(asctime)s %(name)s %(levelname)s %(message)s``; the node logs under its own name, and
-records of other loggers (``runtime.loop``, ...) are shown as ``<node>.<logger>``, so every
+records of other loggers (``runtime.control.loop``, ...) are shown as ``<node>.<logger>``, so every
 line names the node.
 """
 
@@ -88,9 +88,8 @@ from typing import Any, ClassVar, Generic, Literal, TypeVar, get_args, get_origi
 
 import zenoh
 
-from runtime.keys import Keys, check_node_name, check_prefix
-from runtime.loop import FixedRateLoop, LoopStatsSnapshot, TickInfo
-from runtime.messages import (
+from runtime.bus.keys import Keys, check_node_name, check_prefix
+from runtime.bus.messages import (
     OPERATING_STATES,
     Heartbeat,
     Message,
@@ -100,7 +99,8 @@ from runtime.messages import (
     decode,
     encode,
 )
-from runtime.zenoh_config import ZenohSection
+from runtime.bus.zenoh_config import ZenohSection
+from runtime.control.loop import FixedRateLoop, LoopStatsSnapshot, TickInfo
 
 __all__ = [
     "ENTRY_POINT_GROUP",
@@ -152,7 +152,7 @@ def build_params(params_cls: type, mapping: Mapping[str, Any] | None, where: str
     - ``choices``: allowed values (of the value, or of each item of a list/tuple);
     - ``help``: one line for ``lfd`` listings (not checked);
     - ``path`` (``"file"`` or ``"dir"``) and ``planner`` (True): checked by
-      :mod:`runtime.config`, which sees the launch file's folder and the planner registry.
+      :mod:`runtime.launch.config`, which sees the launch file's folder and the planner registry.
 
     Absent keys take the field's default. A ``__post_init__`` of ``params_cls`` may raise
     ``ValueError`` for checks across fields; its message is prefixed with ``where``.
@@ -420,7 +420,7 @@ def _scan_kinds() -> tuple[dict[str, type[Node]], dict[str, str]]:
 
 def _kind_problem(cls: Any) -> str | None:
     if not (isinstance(cls, type) and issubclass(cls, Node)):
-        return f"{cls!r} is not a runtime.node.Node subclass"
+        return f"{cls!r} is not a runtime.bus.node.Node subclass"
     if not dataclasses.is_dataclass(cls.Params):
         return f"{cls.__name__}.Params is not a dataclass"
     return None
@@ -491,7 +491,7 @@ class NodeContext:
     Attributes
     ----------
     prefix : str
-        Key-expression prefix (:class:`runtime.keys.Keys`).
+        Key-expression prefix (:class:`runtime.bus.keys.Keys`).
     zenoh : ZenohSection
         Zenoh settings (the launcher adds its rendezvous endpoint to ``connect``).
     output_dir : Path
@@ -786,7 +786,7 @@ class Node:
     # ----------------------------------------------------------------- helpers for kinds
 
     def key(self, suffix: str) -> str:
-        """``{prefix}/{suffix}`` for keys that :class:`runtime.keys.Keys` does not name."""
+        """``{prefix}/{suffix}`` for keys that :class:`runtime.bus.keys.Keys` does not name."""
         suffix = suffix.strip("/")
         if not suffix:
             raise ValueError(f"node {self.name}: empty key suffix")

@@ -10,7 +10,7 @@ launcher does when a node fails::
                               # (default: "out/<name>")
     log_level = "INFO"        # DEBUG, INFO, WARNING, ERROR or CRITICAL
 
-    [zenoh]                   # see runtime.zenoh_config (default: loopback peer, no multicast)
+    [zenoh]                   # see runtime.bus.zenoh_config (default: loopback peer, no multicast)
     mode = "peer"
     listen = ["tcp/127.0.0.1:0"]
 
@@ -27,7 +27,7 @@ launcher does when a node fails::
     rate_hz = 1000            # the kind's parameters, flat in the table
 
 Every section but ``[nodes]`` is optional. Node names are one key-expression chunk
-(``[A-Za-z0-9][A-Za-z0-9_-]*``, see :func:`runtime.keys.check_node_name`). Parameters whose
+(``[A-Za-z0-9][A-Za-z0-9_-]*``, see :func:`runtime.bus.keys.check_node_name`). Parameters whose
 field is marked ``path = "file"|"dir"`` must name an existing file or folder; a relative
 path is resolved against the folder of the launch file (not the current directory) and the
 node receives the absolute path. Parameters marked
@@ -59,8 +59,8 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
-from runtime.keys import KeyExprError, check_node_name, check_prefix
-from runtime.zenoh_config import ZenohSection
+from runtime.bus.keys import KeyExprError, check_node_name, check_prefix
+from runtime.bus.zenoh_config import ZenohSection
 
 SECTIONS = ("system", "zenoh", "launch", "nodes")
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
@@ -137,7 +137,7 @@ class NodeConfig:
 
     def params_dict(self) -> dict[str, Any]:
         """Every parameter (defaults included) as JSON-able data, for the node's spec."""
-        from runtime.node import params_as_dict
+        from runtime.bus.node import params_as_dict
 
         return params_as_dict(self.params)
 
@@ -567,7 +567,7 @@ class _NodeContext:
 
     def kinds(self) -> dict[str, type]:
         if self._kinds is None:
-            from runtime.node import available_node_kinds
+            from runtime.bus.node import available_node_kinds
 
             self._kinds = dict(available_node_kinds())
         return self._kinds
@@ -608,7 +608,7 @@ def _node_section(name: str, raw: Any, context: _NodeContext, check: _Checker) -
 
 
 def _resolve_kind(kind: Any, key: str, context: _NodeContext, check: _Checker) -> type | None:
-    from runtime.node import get_node_kind
+    from runtime.bus.node import get_node_kind
 
     if not isinstance(kind, str) or not kind:
         check.error(key, f"expected a node kind name, got {_show(kind)}")
@@ -638,7 +638,7 @@ def _node_params(
     cls: type, raw: dict[str, Any], key: str, context: _NodeContext, check: _Checker
 ) -> Any:
     """Validate one node's parameters, reporting every bad one (not only the first)."""
-    from runtime.node import build_params
+    from runtime.bus.node import build_params
 
     params_cls = cls.Params  # type: ignore[attr-defined]
     fields = {f.name: f for f in dataclasses.fields(params_cls)}

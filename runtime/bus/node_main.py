@@ -1,11 +1,11 @@
-"""Process entry point of one node: ``python -m runtime.node_main --spec SPEC.json``.
+"""Process entry point of one node: ``python -m runtime.bus.node_main --spec SPEC.json``.
 
 The launcher writes one spec file per node::
 
     {
       "name": "slave",                       # node name (one key chunk)
       "kind": "slave",                       # entry point of lfd.nodes, or "module:Class"
-      "params": {"rate_hz": 1000},           # validated again with runtime.node.build_params
+      "params": {"rate_hz": 1000},           # validated again with runtime.bus.node.build_params
       "prefix": "lfd",                       # key-expression prefix
       "zenoh": {"connect": ["tcp/127.0.0.1:41234"]},   # ZenohSection fields (all optional)
       "output_dir": "out/teleop",
@@ -35,9 +35,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from runtime.node import Node
+    from runtime.bus.node import Node
 
-LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")  # as runtime.node.LOG_LEVELS
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")  # as runtime.bus.node.LOG_LEVELS
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -98,8 +98,8 @@ def build_node(spec: dict[str, Any], where: str = "spec") -> Node:
     SpecError
         For anything wrong in the spec, with ``where`` and the key in the message.
     """
-    from runtime.node import NodeContext, build_params, get_node_kind
-    from runtime.zenoh_config import ZenohSection
+    from runtime.bus.node import NodeContext, build_params, get_node_kind
+    from runtime.bus.zenoh_config import ZenohSection
 
     try:
         cls = get_node_kind(spec["kind"])
@@ -125,7 +125,7 @@ def build_node(spec: dict[str, Any], where: str = "spec") -> Node:
 def main(argv: list[str] | None = None) -> int:
     """Run the node described by ``--spec``; return the exit code."""
     parser = argparse.ArgumentParser(
-        prog="python -m runtime.node_main", description="Run one node from a spec file."
+        prog="python -m runtime.bus.node_main", description="Run one node from a spec file."
     )
     parser.add_argument("--spec", required=True, type=Path, help="the node's spec JSON file")
     args = parser.parse_args(argv)
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda signum, _frame: early.append(signum))
     try:
-        from runtime.node import configure_logging
+        from runtime.bus.node import configure_logging
 
         spec = load_spec(args.spec)
         configure_logging(spec["name"], spec.get("log_level", "INFO"))

@@ -2,10 +2,10 @@
 
 What it does, in order:
 
-1. Validates the whole launch file (:mod:`runtime.config`); on any error it prints every
+1. Validates the whole launch file (:mod:`runtime.launch.config`); on any error it prints every
    problem and exits 2 without creating anything.
 2. Writes into the output folder ``[system].output``: ``config.resolved.json``, one
-   ``NODE.spec.json`` per node (the input of ``python -m runtime.node_main --spec``), and
+   ``NODE.spec.json`` per node (the input of ``python -m runtime.bus.node_main --spec``), and
    later ``NODE.log`` (everything the node printed), ``NODE.pid`` and ``summary.json``.
 3. Opens its own Zenoh session on a free loopback *rendezvous* port, added to every node's
    ``connect`` list (peer and router modes; in client mode the nodes and the launcher all
@@ -34,7 +34,6 @@ or did not stop cleanly, 2 invalid launch file, 3 a node did not come up.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import ctypes
 import json
@@ -54,7 +53,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from runtime.config import LaunchConfig, NodeConfig
+    from runtime.launch.config import LaunchConfig, NodeConfig
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -67,58 +66,6 @@ KILL_GRACE_S = 1.0  # between SIGTERM and SIGKILL
 POLL_S = 0.05  # main-loop period: process polling, deadlines
 CLASH_SETTLE_S = 1.0  # with remote endpoints: look for our node names before starting
 _PR_SET_PDEATHSIG = 1
-
-
-# -- command line ---------------------------------------------------------------------------
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``lfd launch``."""
-    parser.add_argument("config", type=Path, help="launch file (TOML)")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a value: NODE.PARAM=VALUE, system.prefix=x, zenoh.listen=[...], "
-        "launch.on_failure=restart (VALUE is a TOML value, else a string); repeatable",
-    )
-    parser.add_argument(
-        "--duration",
-        type=float,
-        default=None,
-        metavar="S",
-        help="stop cleanly S seconds after every node is alive (default: until Ctrl-C)",
-    )
-    parser.add_argument(
-        "--quiet", action="store_true", help="do not echo the nodes' output (still logged)"
-    )
-    parser.add_argument(
-        "--check",
-        action="store_true",
-        help="only validate the launch file and print the resolved configuration",
-    )
-
-
-def run(args: argparse.Namespace) -> int:
-    """Validate, launch, watch and stop; returns the exit code (see the module docstring)."""
-    from runtime.config import ConfigError, load_config
-
-    if args.duration is not None and not args.duration > 0:
-        print(f"lfd launch: --duration must be > 0, got {args.duration}", file=sys.stderr)
-        return EXIT_CONFIG
-    try:
-        config = load_config(args.config, args.overrides)
-    except ConfigError as exc:
-        n = len(exc.errors)
-        print(f"lfd launch: {n} error(s) in the launch file, nothing started:", file=sys.stderr)
-        for error in exc.errors:
-            print(f"  {error}", file=sys.stderr)
-        return EXIT_CONFIG
-    if args.check:
-        print(json.dumps(config.to_dict(), indent=2))
-        return EXIT_OK
-    launcher = Launcher(config, echo=not args.quiet)
-    return launcher.run(duration_s=args.duration)
 
 
 # -- one node's process ---------------------------------------------------------------------
@@ -240,7 +187,7 @@ class Launcher:
     """
 
     def __init__(self, config: LaunchConfig, echo: bool = True) -> None:
-        from runtime.keys import Keys
+        from runtime.bus.keys import Keys
 
         self.config = config
         self.keys = Keys(config.system.prefix)
@@ -342,7 +289,7 @@ class Launcher:
     def _open_session(self) -> None:
         import zenoh
 
-        from runtime.messages import MessageError, Stats, decode
+        from runtime.bus.messages import MessageError, Stats, decode
 
         last_error: Exception | None = None
         for _ in range(3):  # the free port may be taken between choosing and binding it
@@ -413,7 +360,7 @@ class Launcher:
             self.session = None
 
     def _spec(self, node: NodeConfig) -> dict[str, Any]:
-        """The node's spec JSON (the input of ``runtime.node_main``)."""
+        """The node's spec JSON (the input of ``runtime.bus.node_main``)."""
         section = self.config.zenoh
         if self.rendezvous is not None:
             section = section.with_connect(self.rendezvous)
@@ -437,7 +384,7 @@ class Launcher:
         log = r.log_path.open("a" if r.pids else "w", encoding="utf-8", buffering=1)
         if r.pids:
             log.write(f"--- restart {r.restarts} ---\n")
-        cmd = [sys.executable, "-m", "runtime.node_main", "--spec", str(r.spec_path)]
+        cmd = [sys.executable, "-m", "runtime.bus.node_main", "--spec", str(r.spec_path)]
         try:
             proc = subprocess.Popen(
                 cmd,
@@ -803,14 +750,3 @@ def _signal_name(signum: int) -> str:
         return signal.Signals(signum).name
     except ValueError:
         return str(signum)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m runtime.launch``: the same as ``lfd launch``."""
-    from runtime.cli import module_main
-
-    return module_main(sys.modules[__name__], "lfd launch", argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -2,8 +2,8 @@
 
 Every demonstration is held out in turn: the planner learns on the others, plans from the
 held-out initial condition, and the plan is compared with the held-out demonstration in
-normalised time (see :mod:`runtime.metrics`). A task-specific success check can be passed in,
-so this module stays free of any particular task or simulator.
+normalised time (see :mod:`runtime.planning.metrics`). A task-specific success check can be
+passed in, so this module stays free of any particular task or simulator.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from runtime.metrics import jerk_norm, mean_error, rms_error, time_normalise
 from runtime.planning import Demonstration, Planner, PlanningError, Trajectory, get_planner
+from runtime.planning.metrics import jerk_norm, mean_error, rms_error, time_normalise
 
 SuccessFn = Callable[[Trajectory, Demonstration], dict[str, Any]]
 ProgressFn = Callable[[str], None]

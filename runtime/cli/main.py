@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def module_main(module: object, prog: str, argv: list[str] | None = None) -> int:
-    """Run one subcommand module on its own (``python -m runtime.launch`` and the like)."""
+    """Run one subcommand module on its own (``python -m runtime.cli.launch`` and the like)."""
     parser = argparse.ArgumentParser(
         prog=prog,
         description=module.__doc__,

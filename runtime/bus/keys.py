@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import re
 
-from runtime.messages import (
+from runtime.bus.messages import (
     ARMS,
     Ack,
     FaultEvent,
@@ -69,7 +69,7 @@ def check_node_name(node: str) -> str:
 
 
 def check_arm(arm: str) -> str:
-    """Return ``arm`` if it is one of :data:`runtime.messages.ARMS`, else raise KeyExprError."""
+    """Return ``arm`` if it is one of :data:`runtime.bus.messages.ARMS`, else raise KeyExprError."""
     if arm not in ARMS:
         raise KeyExprError(f"arm {arm!r}: expected one of {ARMS}")
     return arm

@@ -1,0 +1,104 @@
+"""Learn a planner from recorded sessions: demonstrations from MCAP files, fit, save.
+
+``lfd learn DIR --planner NAME --out MODEL`` fits and saves the planner (``MODEL.npz``, with
+the training sessions in its header); the demonstrations are built as
+:mod:`runtime.recording.demonstrations` says (the slave's measured tips, eq. 12).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from runtime.planning import PlanningError
+from runtime.recording.demonstrations import ARMS, load_recorded_demonstrations
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``lfd learn``."""
+    parser.add_argument("sessions", type=Path, help="folder of recorded demonstrations (MCAP)")
+    parser.add_argument(
+        "--config", type=Path, default=None, help="TOML file with a [learn] table (see configs/)"
+    )
+    parser.add_argument(
+        "--planner", default=None, help="registered planner name (default: dtw_lwr)"
+    )
+    parser.add_argument("--out", type=Path, required=True, help="model file (.npz)")
+    parser.add_argument(
+        "--param", action="append", default=[], metavar="KEY=VALUE", help="planner parameter"
+    )
+    parser.add_argument("--arms", nargs="+", choices=ARMS, default=None, help="learned arms")
+    parser.add_argument("--task", default=None, help="only sessions of this task")
+
+
+LEARN_KEYS = {"planner": str, "arms": list, "task": str, "params": dict}
+
+
+def read_learn_config(path: Path) -> dict[str, Any]:
+    """The ``[learn]`` table of a TOML file, checked: planner, arms, task, params.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the key: bad TOML, no ``[learn]`` table, an unknown key, a wrong
+        type, an unknown arm.
+    """
+    import tomllib
+
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    table = data.get("learn")
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: expected a [learn] table")
+    for key, value in table.items():
+        if key not in LEARN_KEYS:
+            raise ValueError(
+                f"{path}: learn.{key}: unknown key; expected one of {sorted(LEARN_KEYS)}"
+            )
+        if not isinstance(value, LEARN_KEYS[key]):
+            raise ValueError(
+                f"{path}: learn.{key}: expected a {LEARN_KEYS[key].__name__}, got {value!r}"
+            )
+    bad = [a for a in table.get("arms", []) if a not in ARMS]
+    if bad:
+        raise ValueError(f"{path}: learn.arms: unknown arm(s) {bad}; expected {list(ARMS)}")
+    return table
+
+
+def run(args: argparse.Namespace) -> int:
+    """``lfd learn``: build demonstrations, fit the planner, save the model."""
+    from runtime.planning import get_planner, parse_param
+    from runtime.recording import RecordingError
+
+    try:
+        conf = read_learn_config(args.config) if args.config else {}
+        args.planner = args.planner or conf.get("planner", "dtw_lwr")
+        params = {**conf.get("params", {}), **dict(map(parse_param, args.param))}
+        arms = args.arms or conf.get("arms") or None
+        task = args.task or conf.get("task")
+        demos = load_recorded_demonstrations(args.sessions, arms, task)
+        planner = get_planner(args.planner, **params).fit(demos)
+    except (RecordingError, PlanningError, ValueError) as exc:
+        print(f"lfd learn: {exc}", file=sys.stderr)
+        return 2
+    tasks = sorted({str(d.metadata.get("task")) for d in demos})
+    path = planner.save(
+        args.out,
+        metadata={
+            "tasks": tasks,
+            "arms": demos[0].metadata["arms"],
+            "sessions": [d.metadata["source"] for d in demos],
+        },
+    )
+    durations = [d.duration for d in demos]
+    print(
+        f"learned {args.planner} from {len(demos)} demonstration(s) of {', '.join(tasks)} "
+        f"(D = {demos[0].n_dims}, {min(durations):.2f}-{max(durations):.2f} s) -> {path}"
+    )
+    return 0

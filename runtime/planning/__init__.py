@@ -1,0 +1,50 @@
+"""Planning: the planner contract and registry, conformance checks, metrics, evaluation, datasets.
+
+Pure numpy/scipy: imports nothing else of ``runtime`` (the lowest layer, beside
+:mod:`runtime.control`). Modules: :mod:`~runtime.planning.contract` (``Demonstration``,
+``Trajectory``, ``Planner``, the entry-point registry), :mod:`~runtime.planning.conformance`,
+:mod:`~runtime.planning.metrics`, :mod:`~runtime.planning.evaluation`,
+:mod:`~runtime.planning.datasets`. The contract's public names are importable from here.
+"""
+
+from runtime.planning.contract import (
+    ENTRY_POINT_GROUP,
+    MODEL_FORMAT,
+    MODEL_FORMAT_VERSION,
+    Demonstration,
+    NotFittedError,
+    Planner,
+    PlanningError,
+    Trajectory,
+    available_planners,
+    broken_planners,
+    check_number,
+    describe_planners,
+    get_planner,
+    normalised_phase,
+    parse_param,
+    regularised_inverse,
+    resample_normalised,
+    validate_demonstrations,
+)
+
+__all__ = [
+    "ENTRY_POINT_GROUP",
+    "MODEL_FORMAT",
+    "MODEL_FORMAT_VERSION",
+    "Demonstration",
+    "NotFittedError",
+    "Planner",
+    "PlanningError",
+    "Trajectory",
+    "available_planners",
+    "broken_planners",
+    "check_number",
+    "describe_planners",
+    "get_planner",
+    "normalised_phase",
+    "parse_param",
+    "regularised_inverse",
+    "resample_normalised",
+    "validate_demonstrations",
+]
