@@ -41,10 +41,11 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
+import msgspec
 import numpy as np
+from msgspec import Meta
 
 from runtime.bus.messages import ARMS, FaultEvent, MasterPose, SessionEvent, SlaveState
 from runtime.bus.node import Node
@@ -71,68 +72,61 @@ class SessionError(RuntimeError):
     """The session could not go on (placement timeout, slave fault, no slave)."""
 
 
-@dataclass(frozen=True)
-class MasterParams(LoopParams):
+class MasterParams(LoopParams, frozen=True):
     """Parameters of :class:`MasterNode` (validated before anything starts)."""
 
-    task: str = field(
-        default="touch_and_return", metadata={"choices": list(TASKS), "help": "task to demonstrate"}
+    task: Annotated[Literal[TASKS], Meta(description="task to demonstrate")] = "touch_and_return"
+    n_demos: Annotated[int, Meta(ge=1, description="demonstrations in the session")] = 9
+    seed: Annotated[int, Meta(description="seed of the initial conditions and scripts")] = 0
+    rate_hz: Annotated[float, Meta(ge=1.0, le=2000.0, description="pose publication rate (Hz)")] = (
+        200.0
     )
-    n_demos: int = field(default=9, metadata={"min": 1, "help": "demonstrations in the session"})
-    seed: int = field(default=0, metadata={"help": "seed of the initial conditions and scripts"})
-    rate_hz: float = field(
-        default=200.0, metadata={"min": 1.0, "max": 2000.0, "help": "pose publication rate (Hz)"}
-    )
-    scale: float = field(
-        default=1.0,
-        metadata={"min": 0.001, "max": 1000.0, "help": "slave motion per unit of hand motion"},
-    )
-    console_origin: tuple[float, float, float] = field(
-        default=(0.0, 0.0, 0.0), metadata={"help": "hand position mapped to slave_origin (m)"}
-    )
-    slave_origin: tuple[float, float, float] = field(
-        default=(0.0, 0.0, 0.0), metadata={"help": "slave tip mapped to console_origin (m)"}
-    )
-    speed: float = field(
-        default=1.0,
-        metadata={"min": 0.1, "max": 20.0, "help": "script time per second (shortens tests)"},
-    )
-    placement_s: float = field(
-        default=1.0, metadata={"min": 0.01, "help": "shortest duration of a placement leg (s)"}
-    )
-    placement_speed: float = field(
-        default=0.1, metadata={"min": 0.001, "help": "peak tip speed while placing (m/s)"}
-    )
-    placement_tolerance: float = field(
-        default=0.001, metadata={"min": 1e-6, "help": "measured tips within this of the start (m)"}
-    )
-    placement_timeout_s: float = field(
-        default=5.0, metadata={"min": 0.0, "help": "wait for the slave at the start (s)"}
-    )
-    fault_retries: int = field(
-        default=2,
-        metadata={
-            "min": 0,
-            "help": "slave FAULTs survived per session: abort the demo, reset, play it again",
-        },
-    )
-    placement_clearance: float = field(
-        default=0.002, metadata={"min": 0.0, "help": "shaft clearance kept while placing (m)"}
-    )
-    pause_s: float = field(default=1.0, metadata={"min": 0.0, "help": "hold between demos (s)"})
-    start_delay_s: float = field(
-        default=0.5, metadata={"min": 0.0, "help": "hold before session_start (s)"}
-    )
-    wait_for_slave: bool = field(
-        default=True, metadata={"help": "start from and wait for the slave's measured tips"}
-    )
-    slave_stale_s: float = field(
-        default=0.5, metadata={"min": 0.001, "help": "older measured states are ignored (s)"}
-    )
-    variability: dict[str, Any] = field(
-        default_factory=dict,
-        metadata={"help": "sim.tasks.Variability knobs to change, e.g. {tremor_amplitude = 0}"},
-    )
+    scale: Annotated[
+        float, Meta(ge=0.001, le=1000.0, description="slave motion per unit of hand motion")
+    ] = 1.0
+    console_origin: Annotated[
+        tuple[float, float, float], Meta(description="hand position mapped to slave_origin (m)")
+    ] = (0.0, 0.0, 0.0)
+    slave_origin: Annotated[
+        tuple[float, float, float], Meta(description="slave tip mapped to console_origin (m)")
+    ] = (0.0, 0.0, 0.0)
+    speed: Annotated[
+        float, Meta(ge=0.1, le=20.0, description="script time per second (shortens tests)")
+    ] = 1.0
+    placement_s: Annotated[
+        float, Meta(ge=0.01, description="shortest duration of a placement leg (s)")
+    ] = 1.0
+    placement_speed: Annotated[
+        float, Meta(ge=0.001, description="peak tip speed while placing (m/s)")
+    ] = 0.1
+    placement_tolerance: Annotated[
+        float, Meta(ge=1e-6, description="measured tips within this of the start (m)")
+    ] = 0.001
+    placement_timeout_s: Annotated[
+        float, Meta(ge=0.0, description="wait for the slave at the start (s)")
+    ] = 5.0
+    fault_retries: Annotated[
+        int,
+        Meta(
+            ge=0,
+            description="slave FAULTs survived per session: abort the demo, reset, play it again",
+        ),
+    ] = 2
+    placement_clearance: Annotated[
+        float, Meta(ge=0.0, description="shaft clearance kept while placing (m)")
+    ] = 0.002
+    pause_s: Annotated[float, Meta(ge=0.0, description="hold between demos (s)")] = 1.0
+    start_delay_s: Annotated[float, Meta(ge=0.0, description="hold before session_start (s)")] = 0.5
+    wait_for_slave: Annotated[
+        bool, Meta(description="start from and wait for the slave's measured tips")
+    ] = True
+    slave_stale_s: Annotated[
+        float, Meta(ge=0.001, description="older measured states are ignored (s)")
+    ] = 0.5
+    variability: Annotated[
+        dict[str, Any],
+        Meta(description="sim.tasks.Variability knobs to change, e.g. {tremor_amplitude = 0}"),
+    ] = msgspec.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         check_task(self.task)

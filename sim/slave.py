@@ -42,10 +42,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Hashable
-from dataclasses import dataclass, field
-from typing import ClassVar
+from dataclasses import dataclass
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
+from msgspec import Meta
 
 from runtime.bus.messages import (
     ARMS,
@@ -70,43 +71,38 @@ _NOMINAL_RIGHT = tuple(float(x) for x in NOMINAL_RIGHT_TIP)
 _NOMINAL_LEFT = tuple(float(x) for x in NOMINAL_LEFT_TIP)
 
 
-@dataclass(frozen=True)
-class SlaveParams(LoopParams):
+class SlaveParams(LoopParams, frozen=True):
     """Parameters of :class:`SlaveNode` (validated before anything starts); loop settings
     (``rate_hz``, ``spin_us``, ``rt_priority``) from :class:`~runtime.control.loop.LoopParams`."""
 
-    rate_hz: float = field(
-        default=1000.0, metadata={"min": 1.0, "max": 10_000.0, "help": "physics step rate (Hz)"}
+    rate_hz: Annotated[float, Meta(ge=1.0, le=10_000.0, description="physics step rate (Hz)")] = (
+        1000.0
     )
-    watchdog_s: float = field(
-        default=0.05,
-        metadata={"min": 0.0, "help": "setpoint silence (s) that faults the slave; 0 = off"},
-    )
-    publish_every: int = field(
-        default=1, metadata={"min": 1, "help": "publish the measured state every N ticks"}
-    )
-    initial_right_tip: tuple[float, float, float] = field(
-        default=_NOMINAL_RIGHT, metadata={"help": "right tip at start (m)"}
-    )
-    initial_left_tip: tuple[float, float, float] = field(
-        default=_NOMINAL_LEFT, metadata={"help": "left tip at start (m)"}
-    )
-    clearance: float = field(
-        default=0.0,
-        metadata={"min": 0.0, "help": "smallest surface distance between the shafts (m)"},
-    )
-    gui: bool = field(default=False, metadata={"help": "open the PyBullet GUI"})
-    collision_method: str = field(
-        default="analytic",
-        metadata={"choices": list(COLLISION_METHODS), "help": "measured distance computation"},
-    )
-    publish_setpoint_cp: bool = field(
-        default=False, metadata={"help": "also publish the applied setpoint on setpoint_cp"}
-    )
-    fault_interval_s: float = field(
-        default=1.0,
-        metadata={"min": 0.01, "help": "at most one FaultEvent per fault and interval (s)"},
-    )
+    watchdog_s: Annotated[
+        float, Meta(ge=0.0, description="setpoint silence (s) that faults the slave; 0 = off")
+    ] = 0.05
+    publish_every: Annotated[
+        int, Meta(ge=1, description="publish the measured state every N ticks")
+    ] = 1
+    initial_right_tip: Annotated[
+        tuple[float, float, float], Meta(description="right tip at start (m)")
+    ] = _NOMINAL_RIGHT
+    initial_left_tip: Annotated[
+        tuple[float, float, float], Meta(description="left tip at start (m)")
+    ] = _NOMINAL_LEFT
+    clearance: Annotated[
+        float, Meta(ge=0.0, description="smallest surface distance between the shafts (m)")
+    ] = 0.0
+    gui: Annotated[bool, Meta(description="open the PyBullet GUI")] = False
+    collision_method: Annotated[
+        Literal[COLLISION_METHODS], Meta(description="measured distance computation")
+    ] = "analytic"
+    publish_setpoint_cp: Annotated[
+        bool, Meta(description="also publish the applied setpoint on setpoint_cp")
+    ] = False
+    fault_interval_s: Annotated[
+        float, Meta(ge=0.01, description="at most one FaultEvent per fault and interval (s)")
+    ] = 1.0
 
     def __post_init__(self) -> None:
         tips = {

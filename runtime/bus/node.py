@@ -1,11 +1,11 @@
 """The node base: one OS process, one Zenoh session, typed publishers and subscribers.
 
 A node kind is a subclass of :class:`Node` with a ``kind`` name and a frozen ``Params``
-dataclass, registered in the entry-point group ``lfd.nodes``::
+``msgspec.Struct`` (constraints in the types, see :mod:`runtime.bus.tables`), registered in the
+entry-point group ``lfd.nodes``::
 
-    @dataclass(frozen=True)
-    class Params:
-        rate_hz: float = field(default=1000.0, metadata={"min": 1, "help": "loop rate"})
+    class Params(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+        rate_hz: Annotated[float, Meta(ge=1, description="loop rate")] = 1000.0
 
     class MyNode(Node):
         kind = "my_node"
@@ -68,26 +68,24 @@ line names the node.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import logging
-import math
 import os
 import signal
 import sys
 import threading
 import time
-import types
-import typing
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Any, ClassVar, Generic, Literal, TypeVar, get_args, get_origin
+from typing import Any, ClassVar, Generic, Literal, TypeVar
 
+import msgspec
 import zenoh
 
+from runtime.bus import tables
 from runtime.bus.keys import Keys, check_node_name, check_prefix
 from runtime.bus.messages import (
     OPERATING_STATES,
@@ -123,7 +121,6 @@ __all__ = [
 ENTRY_POINT_GROUP = "lfd.nodes"
 LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
-PARAM_METADATA_KEYS = ("min", "max", "choices", "help", "path", "planner")
 FORCE_EXIT_AFTER_S = 1.0  # a repeated signal later than this after the first forces the exit
 
 M = TypeVar("M", bound=Message)
@@ -131,36 +128,26 @@ _log = logging.getLogger(__name__)
 
 
 # ============================================================================================
-# Parameters: validation of a frozen dataclass from a plain mapping
+# Parameters: a frozen msgspec.Struct validated from a plain mapping
 # ============================================================================================
 
 
-@dataclass(frozen=True)
-class NoParams:
+class NoParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters of a node kind that takes none."""
 
 
 def build_params(params_cls: type, mapping: Mapping[str, Any] | None, where: str = "params") -> Any:
     """Validate ``mapping`` (a TOML table or JSON object) into an instance of ``params_cls``.
 
-    Every field of the frozen dataclass ``params_cls`` must be typed with one of: ``int``,
-    ``float`` (an integer is accepted), ``bool``, ``str``, ``Path``, ``Literal[...]``,
-    ``list[T]``, ``tuple[T, ...]``, ``tuple[T1, T2, ...]``, ``dict[str, T]``, ``T | None``
-    or ``Any`` (JSON-like values). Field ``metadata`` keys read here:
-
-    - ``min``, ``max``: inclusive bounds of a number, or of each number of a list/tuple;
-    - ``choices``: allowed values (of the value, or of each item of a list/tuple);
-    - ``help``: one line for ``lfd`` listings (not checked);
-    - ``path`` (``"file"`` or ``"dir"``) and ``planner`` (True): checked by
-      :mod:`runtime.launch.config`, which sees the launch file's folder and the planner registry.
-
-    Absent keys take the field's default. A ``__post_init__`` of ``params_cls`` may raise
-    ``ValueError`` for checks across fields; its message is prefixed with ``where``.
+    ``params_cls`` is a frozen ``msgspec.Struct`` whose field types carry the constraints
+    (see :mod:`runtime.bus.tables`); absent keys take the field's default, and a
+    ``__post_init__`` may raise ``ValueError`` for checks across fields (its message is
+    prefixed with ``where``).
 
     Parameters
     ----------
     params_cls : type
-        A dataclass (frozen).
+        A ``msgspec.Struct`` type.
     mapping : mapping of str to value, or None
         The values.
     where : str
@@ -176,215 +163,38 @@ def build_params(params_cls: type, mapping: Mapping[str, Any] | None, where: str
         ``"{where}.{field}: expected ..., got ..."`` for the first bad value, or
         ``"{where}: unknown parameter(s) ..."`` listing the allowed ones.
     """
-    if not dataclasses.is_dataclass(params_cls) or not isinstance(params_cls, type):
-        raise TypeError(f"{where}: {params_cls!r} is not a dataclass type")
+    if not tables.is_table(params_cls):
+        raise TypeError(f"{where}: {params_cls!r} is not a msgspec.Struct type")
     if mapping is None:
         mapping = {}
     if not isinstance(mapping, Mapping):
-        raise ValueError(f"{where}: expected a table of parameters, got {_show(mapping)}")
-    fields = {f.name: f for f in dataclasses.fields(params_cls) if f.init}
+        raise ValueError(
+            f"{where}: expected a table of parameters, got {tables.show_value(mapping)}"
+        )
+    fields = tables.field_names(params_cls)
     unknown = sorted(str(k) for k in mapping if k not in fields)
     if unknown:
         allowed = ", ".join(fields) or "none"
         raise ValueError(
             f"{where}: unknown parameter(s) {', '.join(unknown)}; allowed parameters: {allowed}"
         )
-    hints = _type_hints(params_cls)
-    values: dict[str, Any] = {}
-    for name, f in fields.items():
-        if name not in mapping:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ValueError(f"{where}.{name}: missing (no default)")
-            continue
-        key = f"{where}.{name}"
-        value = _convert(mapping[name], hints.get(name, Any), key)
-        _check_metadata(value, f.metadata, key)
-        values[name] = value
-    try:
-        return params_cls(**values)
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"{where}: {exc}") from None
+    return tables.convert(dict(mapping), params_cls, where)
 
 
 def params_as_dict(params: Any) -> dict[str, Any]:
     """The parameters as JSON-able data (tuples become lists, paths strings)."""
-    return {f.name: _jsonable(getattr(params, f.name)) for f in dataclasses.fields(params)}
+    return tables.to_builtins(params)
 
 
 def describe_params(params_cls: type) -> list[dict[str, Any]]:
-    """One row per parameter: ``name``, ``type``, ``default`` and the metadata keys present.
+    """One row per parameter: ``name``, ``type``, ``default`` and ``min``, ``max``,
+    ``choices``, ``help``, ``path``, ``planner`` where the type declares them.
 
     ``params_cls`` may also be a node kind (its ``Params`` is described).
     """
     if isinstance(params_cls, type) and issubclass(params_cls, Node):
         params_cls = params_cls.Params
-    hints = _type_hints(params_cls)
-    rows = []
-    for f in dataclasses.fields(params_cls):
-        if f.default is not dataclasses.MISSING:
-            default = f.default
-        elif f.default_factory is not dataclasses.MISSING:
-            default = f.default_factory()
-        else:
-            default = None
-        row: dict[str, Any] = {
-            "name": f.name,
-            "type": _type_name(hints.get(f.name, Any)),
-            "default": _jsonable(default),
-        }
-        row.update({k: f.metadata[k] for k in PARAM_METADATA_KEYS if k in f.metadata})
-        rows.append(row)
-    return rows
-
-
-def _type_hints(cls: type) -> dict[str, Any]:
-    module = sys.modules.get(cls.__module__)
-    return typing.get_type_hints(cls, globalns=vars(module) if module else None)
-
-
-def _type_name(tp: Any) -> str:
-    if isinstance(tp, type) and get_origin(tp) is None:
-        return tp.__name__
-    return str(tp).replace("typing.", "").replace("pathlib.", "")
-
-
-def _show(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, dict):
-        return "a table"
-    return f"{value!r} ({type(value).__name__})" if not isinstance(value, str) else repr(value)
-
-
-def _convert(value: Any, tp: Any, where: str) -> Any:
-    """``value`` converted to the annotated type ``tp``, or ValueError naming ``where``."""
-    origin = get_origin(tp)
-    if tp is Any:
-        return _check_jsonlike(value, where)
-    if origin is Literal:
-        choices = get_args(tp)
-        if not any(value == c and type(value) is type(c) for c in choices):
-            raise ValueError(f"{where}: expected one of {list(choices)}, got {_show(value)}")
-        return value
-    if origin is typing.Union or origin is types.UnionType:
-        return _convert_union(value, get_args(tp), where)
-    if origin in (list, tuple):
-        return _convert_sequence(value, origin, get_args(tp), where)
-    if origin is dict:
-        return _convert_dict(value, get_args(tp), where)
-    return _convert_scalar(value, tp, where)
-
-
-def _convert_scalar(value: Any, tp: Any, where: str) -> Any:
-    if tp is bool:
-        if type(value) is not bool:
-            raise ValueError(f"{where}: expected true or false, got {_show(value)}")
-        return value
-    if tp is int:
-        if type(value) is not int:
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise ValueError(f"{where}: expected an integer, got {_show(value)}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"{where}: expected a number, got {_show(value)}")
-        out = float(value)
-        if not math.isfinite(out):
-            raise ValueError(f"{where}: expected a finite number, got {value!r}")
-        return out
-    if tp is str:
-        if not isinstance(value, str):
-            raise ValueError(f"{where}: expected a string, got {_show(value)}")
-        return value
-    if tp is Path:
-        if not isinstance(value, str | Path) or not str(value):
-            raise ValueError(f"{where}: expected a path string, got {_show(value)}")
-        return Path(value)
-    if tp is type(None):
-        if value is not None:
-            raise ValueError(f"{where}: expected nothing (null), got {_show(value)}")
-        return None
-    raise TypeError(f"{where}: unsupported parameter type {tp!r}")
-
-
-def _convert_union(value: Any, arms: tuple[Any, ...], where: str) -> Any:
-    if value is None and type(None) in arms:
-        return None
-    errors = []
-    for arm in arms:
-        if arm is type(None):
-            continue
-        try:
-            return _convert(value, arm, where)
-        except ValueError as exc:
-            errors.append(str(exc).removeprefix(f"{where}: "))
-    raise ValueError(f"{where}: {' or '.join(errors)}")
-
-
-def _convert_sequence(value: Any, origin: type, args: tuple[Any, ...], where: str) -> Any:
-    if not isinstance(value, list | tuple):
-        raise ValueError(f"{where}: expected an array, got {_show(value)}")
-    if origin is list:
-        item = args[0] if args else Any
-        return [_convert(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
-    if not args or (len(args) == 2 and args[1] is Ellipsis):
-        item = args[0] if args else Any
-        return tuple(_convert(v, item, f"{where}[{i}]") for i, v in enumerate(value))
-    if len(value) != len(args):
-        raise ValueError(f"{where}: expected an array of {len(args)} items, got {len(value)}")
-    pairs = enumerate(zip(value, args, strict=True))
-    return tuple(_convert(v, t, f"{where}[{i}]") for i, (v, t) in pairs)
-
-
-def _convert_dict(value: Any, args: tuple[Any, ...], where: str) -> dict[str, Any]:
-    if not isinstance(value, Mapping):
-        raise ValueError(f"{where}: expected a table, got {_show(value)}")
-    item = args[1] if len(args) == 2 else Any
-    out = {}
-    for k, v in value.items():
-        if not isinstance(k, str):
-            raise ValueError(f"{where}: table keys must be strings, got {k!r}")
-        out[k] = _convert(v, item, f"{where}.{k}")
-    return out
-
-
-def _check_jsonlike(value: Any, where: str) -> Any:
-    if value is None or isinstance(value, bool | int | str):
-        return value
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ValueError(f"{where}: expected a finite number, got {value!r}")
-        return value
-    if isinstance(value, list | tuple):
-        return [_check_jsonlike(v, f"{where}[{i}]") for i, v in enumerate(value)]
-    if isinstance(value, Mapping):
-        return {str(k): _check_jsonlike(v, f"{where}.{k}") for k, v in value.items()}
-    raise ValueError(f"{where}: expected a number, string, array or table, got {_show(value)}")
-
-
-def _check_metadata(value: Any, meta: Mapping[str, Any], where: str) -> None:
-    items = list(enumerate(value)) if isinstance(value, list | tuple) else [(None, value)]
-    lo, hi, choices = meta.get("min"), meta.get("max"), meta.get("choices")
-    for i, v in items:
-        at = where if i is None else f"{where}[{i}]"
-        if choices is not None and v not in choices:
-            raise ValueError(f"{at}: expected one of {list(choices)}, got {_show(v)}")
-        is_number = isinstance(v, int | float) and not isinstance(v, bool)
-        if lo is not None and is_number and v < lo:
-            raise ValueError(f"{at}: expected a value >= {lo}, got {v!r}")
-        if hi is not None and is_number and v > hi:
-            raise ValueError(f"{at}: expected a value <= {hi}, got {v!r}")
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    return value
+    return tables.describe(params_cls)
 
 
 # ============================================================================================
@@ -421,8 +231,8 @@ def _scan_kinds() -> tuple[dict[str, type[Node]], dict[str, str]]:
 def _kind_problem(cls: Any) -> str | None:
     if not (isinstance(cls, type) and issubclass(cls, Node)):
         return f"{cls!r} is not a runtime.bus.node.Node subclass"
-    if not dataclasses.is_dataclass(cls.Params):
-        return f"{cls.__name__}.Params is not a dataclass"
+    if not tables.is_table(cls.Params):
+        return f"{cls.__name__}.Params is not a msgspec.Struct"
     return None
 
 

@@ -12,6 +12,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
+from runtime.bus import tables
+from runtime.bus.tables import Wording
 from runtime.planning import PlanningError
 from runtime.recording.demonstrations import ARMS, load_recorded_demonstrations
 
@@ -33,10 +37,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", default=None, help="only sessions of this task")
 
 
-LEARN_KEYS = {"planner": str, "arms": list, "task": str, "params": dict}
+class LearnConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The ``[learn]`` table: defaults of ``lfd learn``'s options (the command line wins)."""
+
+    planner: str | None = None
+    arms: list[str] | None = None
+    task: str | None = None
+    params: dict[str, Any] = msgspec.field(default_factory=dict)
 
 
-def read_learn_config(path: Path) -> dict[str, Any]:
+_WORDING = Wording(show=repr, phrases={dict: "a dict", list: "a list", str: "a str"})
+
+
+def read_learn_config(path: Path) -> LearnConfig:
     """The ``[learn]`` table of a TOML file, checked: planner, arms, task, params.
 
     Raises
@@ -56,19 +69,15 @@ def read_learn_config(path: Path) -> dict[str, Any]:
     table = data.get("learn")
     if not isinstance(table, dict):
         raise ValueError(f"{path}: expected a [learn] table")
-    for key, value in table.items():
-        if key not in LEARN_KEYS:
-            raise ValueError(
-                f"{path}: learn.{key}: unknown key; expected one of {sorted(LEARN_KEYS)}"
-            )
-        if not isinstance(value, LEARN_KEYS[key]):
-            raise ValueError(
-                f"{path}: learn.{key}: expected a {LEARN_KEYS[key].__name__}, got {value!r}"
-            )
-    bad = [a for a in table.get("arms", []) if a not in ARMS]
+    keys = tables.field_names(LearnConfig)
+    for key in table:
+        if key not in keys:
+            raise ValueError(f"{path}: learn.{key}: unknown key; expected one of {sorted(keys)}")
+    conf = tables.convert(table, LearnConfig, f"{path}: learn", _WORDING)
+    bad = [a for a in conf.arms or [] if a not in ARMS]
     if bad:
         raise ValueError(f"{path}: learn.arms: unknown arm(s) {bad}; expected {list(ARMS)}")
-    return table
+    return conf
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,11 +86,11 @@ def run(args: argparse.Namespace) -> int:
     from runtime.recording import RecordingError
 
     try:
-        conf = read_learn_config(args.config) if args.config else {}
-        args.planner = args.planner or conf.get("planner", "dtw_lwr")
-        params = {**conf.get("params", {}), **dict(map(parse_param, args.param))}
-        arms = args.arms or conf.get("arms") or None
-        task = args.task or conf.get("task")
+        conf = read_learn_config(args.config) if args.config else LearnConfig()
+        args.planner = args.planner or conf.planner or "dtw_lwr"
+        params = {**conf.params, **dict(map(parse_param, args.param))}
+        arms = args.arms or conf.arms or None
+        task = args.task or conf.task
         demos = load_recorded_demonstrations(args.sessions, arms, task)
         planner = get_planner(args.planner, **params).fit(demos)
     except (RecordingError, PlanningError, ValueError) as exc:

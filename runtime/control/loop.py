@@ -61,8 +61,11 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from dataclasses import asdict, dataclass
+from typing import Annotated, Any, Protocol
+
+import msgspec
+from msgspec import Meta
 
 __all__ = [
     "Clock",
@@ -758,8 +761,7 @@ def _parse_spin(spin_us: float | str) -> bool:
     return False
 
 
-@dataclass(frozen=True)
-class LoopParams:
+class LoopParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Fixed-rate loop settings shared by the real-time node kinds (a base of their Params).
 
     ``spin_us``: busy-wait margin before each deadline, microseconds; ``None`` = adaptive
@@ -768,17 +770,20 @@ class LoopParams:
     ``rt_priority``: SCHED_FIFO priority of the loop thread (needs root or CAP_SYS_NICE).
     """
 
-    rate_hz: float = field(
-        default=1000.0, metadata={"min": 1.0, "max": 10_000.0, "help": "loop rate (Hz)"}
-    )
-    spin_us: float | None = field(
-        default=None,
-        metadata={"min": 0.0, "help": "busy-wait margin (us) before each tick; null = adaptive"},
-    )
-    rt_priority: int | None = field(
-        default=None,
-        metadata={"min": 1, "max": 99, "help": "SCHED_FIFO priority of the loop (null: normal)"},
-    )
+    rate_hz: Annotated[float, Meta(ge=1.0, le=10_000.0, description="loop rate (Hz)")] = 1000.0
+    spin_us: (
+        Annotated[
+            float,
+            Meta(ge=0.0, description="busy-wait margin (us) before each tick; null = adaptive"),
+        ]
+        | None
+    ) = None
+    rt_priority: (
+        Annotated[
+            int, Meta(ge=1, le=99, description="SCHED_FIFO priority of the loop (null: normal)")
+        ]
+        | None
+    ) = None
 
     def make_loop(self, name: str) -> FixedRateLoop:
         """The :class:`FixedRateLoop` these settings describe."""

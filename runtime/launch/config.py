@@ -48,24 +48,28 @@ each line as ``FILE: KEY: what was expected, got what``.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import json
-import math
 import re
 import tomllib
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal, TypeVar
 
+import msgspec
+from msgspec import Meta
+
+from runtime.bus import tables
 from runtime.bus.keys import KeyExprError, check_node_name, check_prefix
+from runtime.bus.tables import Wording
 from runtime.bus.zenoh_config import ZenohSection
 
 SECTIONS = ("system", "zenoh", "launch", "nodes")
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 FAILURE_POLICIES = ("stop", "restart")
 _NODE_RESERVED = ("kind",)
+T = TypeVar("T")
 _TOML_POS_RE = re.compile(r"\s*\(at line (\d+), column (\d+)\)$")
 _NODE_HEADER_RE = re.compile(
     r'^\s*\[\s*nodes\s*\.\s*("(?:[^"\\]|\\.)*"|\'[^\']*\'|[A-Za-z0-9_-]+)\s*\]'
@@ -83,8 +87,7 @@ class ConfigError(ValueError):
         super().__init__("\n".join(self.errors))
 
 
-@dataclass(frozen=True)
-class SystemSection:
+class SystemSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """``[system]``: the name, key prefix, output folder and log level of one launch.
 
     Parameters
@@ -94,26 +97,26 @@ class SystemSection:
     prefix : str
         Key-expression prefix of every key (``{prefix}/alive/{node}``, ...).
     output : Path
-        Absolute output folder (given relative to the current directory).
+        Absolute output folder (given relative to the current directory; default
+        ``out/<name>``).
     log_level : str
         Python logging level name passed to every node.
     """
 
-    name: str
+    name: Annotated[str, Meta(min_length=1)] = ""
     prefix: str = "lfd"
     output: Path = Path("out")
-    log_level: str = "INFO"
+    log_level: Literal[LOG_LEVELS] = "INFO"
 
 
-@dataclass(frozen=True)
-class LaunchSection:
+class LaunchSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """``[launch]``: start, stop and failure policy of the launcher (times in seconds)."""
 
-    start_timeout_s: float = 10.0
-    stop_timeout_s: float = 5.0
-    on_failure: str = "stop"
-    max_restarts: int = 3
-    restart_delay_s: float = 0.5
+    start_timeout_s: Annotated[float, Meta(gt=0)] = 10.0
+    stop_timeout_s: Annotated[float, Meta(gt=0)] = 5.0
+    on_failure: Literal[FAILURE_POLICIES] = "stop"
+    max_restarts: Annotated[int, Meta(ge=0)] = 3
+    restart_delay_s: Annotated[float, Meta(ge=0)] = 0.5
     sequential_start: bool = False
 
 
@@ -177,9 +180,9 @@ class LaunchConfig:
         return {
             "path": str(self.path),
             "overrides": list(self.overrides),
-            "system": _jsonable(dataclasses.asdict(self.system)),
+            "system": tables.to_builtins(self.system),
             "zenoh": self.zenoh.to_dict(),
-            "launch": dataclasses.asdict(self.launch),
+            "launch": tables.to_builtins(self.launch),
             "nodes": {n.name: {"kind": n.kind, **n.params_dict()} for n in self.nodes},
         }
 
@@ -402,58 +405,13 @@ class _Checker:
                 full = f"{key}.{name}" if key else name
                 self.error(full, f"unknown key{_suggest(name, known)}; allowed: {', '.join(known)}")
 
-    def value(
-        self, table: Mapping[str, Any], name: str, key: str, check: Callable[[Any], Any]
-    ) -> Any:
-        """``check(table[name])`` (returns the converted value or raises ValueError)."""
-        try:
-            return check(table[name])
-        except ValueError as exc:
-            self.error(f"{key}.{name}", str(exc))
-            return None
-
-
-def _expect_str(value: Any) -> str:
-    if not isinstance(value, str) or not value:
-        raise ValueError(f"expected a non-empty string, got {_show(value)}")
-    return value
-
-
-def _expect_number(low: float, *, open_low: bool = False) -> Callable[[Any], float]:
-    bound = f"> {low:g}" if open_low else f">= {low:g}"
-
-    def check(value: Any) -> float:
-        ok = isinstance(value, int | float) and not isinstance(value, bool)
-        if ok and math.isfinite(value) and (value > low if open_low else value >= low):
-            return float(value)
-        raise ValueError(f"expected a number {bound} (seconds), got {_show(value)}")
-
-    return check
-
-
-def _expect_int(low: int) -> Callable[[Any], int]:
-    def check(value: Any) -> int:
-        if isinstance(value, int) and not isinstance(value, bool) and value >= low:
-            return value
-        raise ValueError(f"expected an integer >= {low}, got {_show(value)}")
-
-    return check
-
-
-def _expect_bool(value: Any) -> bool:
-    if isinstance(value, bool):
-        return value
-    raise ValueError(f"expected true or false, got {_show(value)}")
-
-
-def _expect_choice(choices: Sequence[str]) -> Callable[[Any], str]:
-    def check(value: Any) -> str:
-        if isinstance(value, str) and value in choices:
-            return value
-        hint = _suggest(value, choices) if isinstance(value, str) else ""
-        raise ValueError(f"expected one of {', '.join(choices)}, got {_show(value)}{hint}")
-
-    return check
+    def convert(
+        self, table: Mapping[str, Any], cls: type[T], key: str, wording: Wording
+    ) -> T | None:
+        """``table`` validated into ``cls``, every bad key reported (None if any)."""
+        converted, _, errors = tables.convert_each(table, cls, f"{self.where}: {key}", wording)
+        self.errors += errors
+        return converted
 
 
 def _expect_prefix(value: Any) -> str:
@@ -467,45 +425,35 @@ def _system_section(raw: Any, path: Path, check: _Checker) -> SystemSection | No
     table = check.table(raw, "system")
     if table is None:
         return None
-    fields = ("name", "prefix", "output", "log_level")
+    fields = tables.field_names(SystemSection)
     check.unknown_keys(table, fields, "system")
     n_errors = len(check.errors)
-    name = path.stem
-    if "name" in table:
-        name = check.value(table, "name", "system", _expect_str) or name
-    prefix = check.value(table, "prefix", "system", _expect_prefix) if "prefix" in table else "lfd"
-    output = Path("out") / name
-    if "output" in table:
-        output = Path(check.value(table, "output", "system", _expect_str) or output)
-    output = output.expanduser().resolve()
+    known = {k: v for k, v in table.items() if k in fields}
+    if "prefix" in known:
+        try:
+            _expect_prefix(known["prefix"])
+        except ValueError as exc:
+            check.error("system.prefix", str(exc))
+            del known["prefix"]
+    section = check.convert(known, SystemSection, "system", SECTION_WORDING)
+    if section is None or len(check.errors) > n_errors:
+        return None
+    name = section.name or path.stem
+    output = (section.output if "output" in known else Path("out") / name).expanduser().resolve()
     if output.exists() and not output.is_dir():
         check.error("system.output", f"expected a folder, but {output} is a file")
-    log_level = "INFO"
-    if "log_level" in table:
-        log_level = check.value(table, "log_level", "system", _expect_choice(LOG_LEVELS))
-    if len(check.errors) > n_errors:
         return None
-    return SystemSection(name=name, prefix=prefix, output=output, log_level=log_level)
+    return msgspec.structs.replace(section, name=name, output=output)
 
 
 def _launch_section(raw: Any, check: _Checker) -> LaunchSection | None:
     table = check.table(raw, "launch")
     if table is None:
         return None
-    checks: dict[str, Callable[[Any], Any]] = {
-        "start_timeout_s": _expect_number(0.0, open_low=True),
-        "stop_timeout_s": _expect_number(0.0, open_low=True),
-        "on_failure": _expect_choice(FAILURE_POLICIES),
-        "max_restarts": _expect_int(0),
-        "restart_delay_s": _expect_number(0.0),
-        "sequential_start": _expect_bool,
-    }
-    check.unknown_keys(table, list(checks), "launch")
-    n_errors = len(check.errors)
-    values = {k: check.value(table, k, "launch", fn) for k, fn in checks.items() if k in table}
-    if len(check.errors) > n_errors:
-        return None
-    return LaunchSection(**values)
+    fields = tables.field_names(LaunchSection)
+    check.unknown_keys(table, fields, "launch")
+    known = {k: v for k, v in table.items() if k in fields}
+    return check.convert(known, LaunchSection, "launch", SECTION_WORDING)
 
 
 def _zenoh_section(raw: Any, check: _Checker) -> ZenohSection | None:
@@ -641,47 +589,30 @@ def _node_params(
     from runtime.bus.node import build_params
 
     params_cls = cls.Params  # type: ignore[attr-defined]
-    fields = {f.name: f for f in dataclasses.fields(params_cls)}
-    where = f"{check.where}: {key}"
+    fields = tables.field_names(params_cls)
     n_errors = len(check.errors)
     check.unknown_keys(
         {k: v for k, v in raw.items() if k not in fields}, [*_NODE_RESERVED, *fields], key
     )
     values = {k: v for k, v in raw.items() if k in fields}
-    while True:  # build_params stops at the first bad value: drop it and try again
-        try:
-            build_params(params_cls, values, where)
-            break
-        except ValueError as exc:
-            check.errors.append(str(exc))
-            name = _failed_field(str(exc), where, values)
-            if name is None:
-                break
-            del values[name]
-    for name, value in list(values.items()):
-        values[name] = _whole_config_check(fields[name], value, f"{key}.{name}", context, check)
+    _, good, errors = tables.convert_each(values, params_cls, f"{check.where}: {key}")
+    check.errors += errors
+    for name, value in good.items():
+        meta = tables.field_meta(params_cls, name)
+        good[name] = _whole_config_check(meta, value, f"{key}.{name}", context, check)
     if len(check.errors) > n_errors:
         return None
     try:
-        return build_params(params_cls, values, where)
+        return build_params(params_cls, good, f"{check.where}: {key}")
     except ValueError as exc:
         check.errors.append(str(exc))
         return None
 
 
-def _failed_field(message: str, where: str, values: Mapping[str, Any]) -> str | None:
-    """The parameter a ``build_params`` message is about, if it is one of ``values``."""
-    if not message.startswith(where + "."):
-        return None
-    match = re.match(r"[A-Za-z_][A-Za-z0-9_]*", message[len(where) + 1 :])
-    return match.group(0) if match and match.group(0) in values else None
-
-
 def _whole_config_check(
-    f: dataclasses.Field, value: Any, key: str, context: _NodeContext, check: _Checker
+    meta: Mapping[str, Any], value: Any, key: str, context: _NodeContext, check: _Checker
 ) -> Any:
     """Checks that need more than the node kind: planner names and file-system paths."""
-    meta = f.metadata
     if meta.get("planner") and isinstance(value, str):
         known = context.planners()
         if value not in known:
@@ -707,11 +638,7 @@ def _whole_config_check(
 
 
 # -- helpers --------------------------------------------------------------------------------
-def _suggest(name: Any, known: Iterable[str]) -> str:
-    if not isinstance(name, str):
-        return ""
-    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
-    return f" (did you mean {close[0]!r}?)" if close else ""
+_suggest = tables.suggest
 
 
 def _show(value: Any) -> str:
@@ -725,17 +652,9 @@ def _show(value: Any) -> str:
     return repr(value)
 
 
+SECTION_WORDING = Wording(show=_show, bounds_in_type=True, choices=", ".join, suggest=True)
+"""``[system]`` and ``[launch]``: ``expected an integer >= 0, got "3"``."""
+
+
 def _copy_tables(data: Mapping[str, Any]) -> dict[str, Any]:
     return {k: _copy_tables(v) if isinstance(v, Mapping) else v for k, v in data.items()}
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    if value is None or isinstance(value, bool | int | float | str):
-        return value
-    return str(value)

@@ -13,43 +13,41 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Annotated, ClassVar, Literal
+
+import msgspec
+from msgspec import Meta
 
 from runtime.bus.messages import Setpoint, message_types
 from runtime.bus.node import Node
 from runtime.control.loop import FixedRateLoop
 
-_KINDS = sorted(message_types())
+_KINDS = tuple(sorted(message_types()))
 
 
-@dataclass(frozen=True)
-class EchoParams:
+class EchoParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters of :class:`EchoNode`."""
 
-    in_key: str = field(
-        default="bench/ping", metadata={"help": "key suffix (under the prefix) to listen on"}
+    in_key: Annotated[str, Meta(description="key suffix (under the prefix) to listen on")] = (
+        "bench/ping"
     )
-    out_key: str = field(
-        default="bench/pong", metadata={"help": "key suffix (under the prefix) to answer on"}
+    out_key: Annotated[str, Meta(description="key suffix (under the prefix) to answer on")] = (
+        "bench/pong"
     )
-    msg_kind: str = field(
-        default="master_pose",
-        metadata={"choices": _KINDS, "help": "message kind expected (others are rejected)"},
-    )
-    mode: str = field(
-        default="fifo",
-        metadata={"choices": ["fifo", "latest"], "help": "fifo echoes every message"},
+    msg_kind: Annotated[
+        Literal[_KINDS], Meta(description="message kind expected (others are rejected)")
+    ] = "master_pose"
+    mode: Annotated[Literal["fifo", "latest"], Meta(description="fifo echoes every message")] = (
+        "fifo"
     )
 
-    express: bool = field(default=True, metadata={"help": "send each pong at once (no batching)"})
-    congestion: str = field(
-        default="drop",
-        metadata={"choices": ["drop", "block"], "help": "Zenoh congestion control of the pongs"},
-    )
-    direct_callback: bool = field(
-        default=False, metadata={"help": "decode on Zenoh's network thread (no thread hop)"}
-    )
+    express: Annotated[bool, Meta(description="send each pong at once (no batching)")] = True
+    congestion: Annotated[
+        Literal["drop", "block"], Meta(description="Zenoh congestion control of the pongs")
+    ] = "drop"
+    direct_callback: Annotated[
+        bool, Meta(description="decode on Zenoh's network thread (no thread hop)")
+    ] = False
 
     def __post_init__(self) -> None:
         if self.in_key.strip("/") == self.out_key.strip("/"):
@@ -86,23 +84,20 @@ class EchoNode(Node):
                 msg = self.inbox.take()
 
 
-@dataclass(frozen=True)
-class TickerParams:
+class TickerParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters of :class:`TickerNode`."""
 
-    rate_hz: float = field(default=1000.0, metadata={"min": 1.0, "max": 100_000.0})
-    out_key: str = field(
-        default="bench/tick", metadata={"help": "key suffix (under the prefix) of the ticks"}
+    rate_hz: Annotated[float, Meta(ge=1.0, le=100_000.0)] = 1000.0
+    out_key: Annotated[str, Meta(description="key suffix (under the prefix) of the ticks")] = (
+        "bench/tick"
     )
-    publish: bool = field(default=True, metadata={"help": "publish a message on every tick"})
-    fail_after_s: float = field(
-        default=0.0,
-        metadata={"min": 0.0, "help": "raise (exit code 1) after this many seconds; 0 = never"},
-    )
-    stop_after_s: float = field(
-        default=0.0,
-        metadata={"min": 0.0, "help": "return cleanly (exit code 0) after this long; 0 = never"},
-    )
+    publish: Annotated[bool, Meta(description="publish a message on every tick")] = True
+    fail_after_s: Annotated[
+        float, Meta(ge=0.0, description="raise (exit code 1) after this many seconds; 0 = never")
+    ] = 0.0
+    stop_after_s: Annotated[
+        float, Meta(ge=0.0, description="return cleanly (exit code 0) after this long; 0 = never")
+    ] = 0.0
 
 
 class TickerNode(Node):

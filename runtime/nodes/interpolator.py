@@ -54,10 +54,10 @@ callers and equal stamps.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
+from msgspec import Meta
 
 from runtime.bus.messages import (
     ARMS,
@@ -82,77 +82,66 @@ MEASURED_MAX_AGE_S = 1.0
 """A measured slave tip older than this is not used as the start of the first setpoint."""
 
 
-@dataclass(frozen=True)
-class InterpolatorParams(LoopParams):
+class InterpolatorParams(LoopParams, frozen=True):
     """Parameters of :class:`InterpolatorNode` (see :mod:`runtime.control.interpolation`)."""
 
-    rate_hz: float = field(
-        default=1000.0, metadata={"min": 10.0, "max": 10_000.0, "help": "control rate (Hz)"}
+    rate_hz: Annotated[float, Meta(ge=10.0, le=10_000.0, description="control rate (Hz)")] = 1000.0
+    mode: Annotated[
+        Literal["teleop", "trajectory"],
+        Meta(description="follow master poses, or trajectories on interpolator/move_cp"),
+    ] = "teleop"
+    arms: Annotated[tuple[Literal[ARMS], ...], Meta(description="arms to drive")] = (
+        "right",
+        "left",
     )
-    mode: str = field(
-        default="teleop",
-        metadata={
-            "choices": ["teleop", "trajectory"],
-            "help": "follow master poses, or trajectories on interpolator/move_cp",
-        },
-    )
-    arms: tuple[str, ...] = field(
-        default=("right", "left"), metadata={"choices": list(ARMS), "help": "arms to drive"}
-    )
-    max_velocity: float = field(
-        default=0.25, metadata={"min": 1e-6, "help": "tip velocity limit per axis (m/s)"}
-    )
-    max_acceleration: float = field(
-        default=2.5, metadata={"min": 1e-6, "help": "tip acceleration limit per axis (m/s^2)"}
-    )
-    max_jerk: float = field(
-        default=50.0, metadata={"min": 1e-6, "help": "tip jerk limit per axis (m/s^3)"}
-    )
-    workspace_min: tuple[float, float, float] = field(
-        default=(-0.10, -0.07, -0.07),
-        metadata={"help": "lower corner of the target box (m); sim.scene's by default"},
-    )
-    workspace_max: tuple[float, float, float] = field(
-        default=(0.10, 0.07, 0.07),
-        metadata={"help": "upper corner of the target box (m); sim.scene's by default"},
-    )
-    check_workspace: bool = field(
-        default=True, metadata={"help": "refuse targets outside the workspace box"}
-    )
-    stale_after_s: float = field(
-        default=0.05,
-        metadata={"min": 0.001, "max": 10.0, "help": "input older than this stops the arm (s)"},
-    )
-    horizon_s: float = field(
-        default=0.08,
-        metadata={
-            "min": 0.0,
-            "max": 1.0,
-            "help": "prediction horizon and shortest re-planned motion (s); 0 chatters",
-        },
-    )
-    velocity_filter_s: float = field(
-        default=0.005,
-        metadata={"min": 0.0, "max": 1.0, "help": "low-pass time constant of the velocity (s)"},
-    )
-    feedforward: bool = field(
-        default=True, metadata={"help": "use the estimated input velocity (lag-free tracking)"}
-    )
-    start_from_measured: bool = field(
-        default=True,
-        metadata={"help": "start the first setpoint from the slave's measured tip"},
-    )
-    fault_repeat_s: float = field(
-        default=1.0,
-        metadata={"min": 0.0, "help": "shortest time between two FaultEvents of one arm and code"},
-    )
-    max_catch_up_ticks: int = field(
-        default=100,
-        metadata={
-            "min": 1,
-            "help": "after a stall, advance Ruckig through at most this many skipped ticks",
-        },
-    )
+    max_velocity: Annotated[
+        float, Meta(ge=1e-6, description="tip velocity limit per axis (m/s)")
+    ] = 0.25
+    max_acceleration: Annotated[
+        float, Meta(ge=1e-6, description="tip acceleration limit per axis (m/s^2)")
+    ] = 2.5
+    max_jerk: Annotated[float, Meta(ge=1e-6, description="tip jerk limit per axis (m/s^3)")] = 50.0
+    workspace_min: Annotated[
+        tuple[float, float, float],
+        Meta(description="lower corner of the target box (m); sim.scene's by default"),
+    ] = (-0.10, -0.07, -0.07)
+    workspace_max: Annotated[
+        tuple[float, float, float],
+        Meta(description="upper corner of the target box (m); sim.scene's by default"),
+    ] = (0.10, 0.07, 0.07)
+    check_workspace: Annotated[
+        bool, Meta(description="refuse targets outside the workspace box")
+    ] = True
+    stale_after_s: Annotated[
+        float, Meta(ge=0.001, le=10.0, description="input older than this stops the arm (s)")
+    ] = 0.05
+    horizon_s: Annotated[
+        float,
+        Meta(
+            ge=0.0,
+            le=1.0,
+            description="prediction horizon and shortest re-planned motion (s); 0 chatters",
+        ),
+    ] = 0.08
+    velocity_filter_s: Annotated[
+        float, Meta(ge=0.0, le=1.0, description="low-pass time constant of the velocity (s)")
+    ] = 0.005
+    feedforward: Annotated[
+        bool, Meta(description="use the estimated input velocity (lag-free tracking)")
+    ] = True
+    start_from_measured: Annotated[
+        bool, Meta(description="start the first setpoint from the slave's measured tip")
+    ] = True
+    fault_repeat_s: Annotated[
+        float, Meta(ge=0.0, description="shortest time between two FaultEvents of one arm and code")
+    ] = 1.0
+    max_catch_up_ticks: Annotated[
+        int,
+        Meta(
+            ge=1,
+            description="after a stall, advance Ruckig through at most this many skipped ticks",
+        ),
+    ] = 100
 
     def __post_init__(self) -> None:
         if not self.arms or len(set(self.arms)) != len(self.arms):

@@ -54,11 +54,12 @@ exit code 0.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
+import msgspec
 import zenoh
+from msgspec import Meta
 
 from runtime.bus.messages import MessageError, SessionEvent, decode
 from runtime.bus.node import Node, RawInbox, RawSample, params_as_dict
@@ -68,45 +69,38 @@ from runtime.recording.format import COMPRESSIONS
 _PATTERN_FIELDS = {"index": 0, "task": "task"}
 
 
-@dataclass(frozen=True)
-class RecorderParams:
+class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters of :class:`RecorderNode`."""
 
-    keys: list[str] = field(
-        default_factory=lambda: ["**"],
-        metadata={"help": "key expressions to record, relative to the prefix ('**' = all)"},
+    keys: Annotated[
+        list[str],
+        Meta(description="key expressions to record, relative to the prefix ('**' = all)"),
+    ] = msgspec.field(default_factory=lambda: ["**"])
+    out_dir: Annotated[
+        Path | None, Meta(description="folder of the files (default: <system output>/sessions)")
+    ] = None
+    file_pattern: Annotated[
+        str, Meta(description="file name of a demonstration; fields {index} and {task}")
+    ] = "demo_{index:03d}.mcap"
+    session_file: Annotated[str, Meta(description="file name when split_on_events is false")] = (
+        "session.mcap"
     )
-    out_dir: Path | None = field(
-        default=None,
-        metadata={"help": "folder of the files (default: <system output>/sessions)"},
-    )
-    file_pattern: str = field(
-        default="demo_{index:03d}.mcap",
-        metadata={"help": "file name of a demonstration; fields {index} and {task}"},
-    )
-    session_file: str = field(
-        default="session.mcap", metadata={"help": "file name when split_on_events is false"}
-    )
-    split_on_events: bool = field(
-        default=True,
-        metadata={"help": "one file per demonstration (demo_start .. demo_end events)"},
-    )
-    flush_interval_s: float = field(
-        default=0.05,
-        metadata={"min": 0.001, "max": 1.0, "help": "hand the data to the OS at least this often"},
-    )
-    fsync_interval_s: float = field(
-        default=0.0, metadata={"min": 0.0, "help": "also fsync this often (0 = never)"}
-    )
-    chunked: bool = field(
-        default=True, metadata={"help": "MCAP chunks (indexed); false: unchunked records"}
-    )
-    compression: str = field(
-        default="none", metadata={"choices": list(COMPRESSIONS), "help": "chunk compression"}
-    )
-    chunk_size: int = field(
-        default=4 * 2**20, metadata={"min": 1024, "help": "close a chunk beyond this many bytes"}
-    )
+    split_on_events: Annotated[
+        bool, Meta(description="one file per demonstration (demo_start .. demo_end events)")
+    ] = True
+    flush_interval_s: Annotated[
+        float, Meta(ge=0.001, le=1.0, description="hand the data to the OS at least this often")
+    ] = 0.05
+    fsync_interval_s: Annotated[
+        float, Meta(ge=0.0, description="also fsync this often (0 = never)")
+    ] = 0.0
+    chunked: Annotated[
+        bool, Meta(description="MCAP chunks (indexed); false: unchunked records")
+    ] = True
+    compression: Annotated[Literal[COMPRESSIONS], Meta(description="chunk compression")] = "none"
+    chunk_size: Annotated[
+        int, Meta(ge=1024, description="close a chunk beyond this many bytes")
+    ] = 4 * 2**20
 
     def __post_init__(self) -> None:
         if not self.keys:

@@ -19,10 +19,10 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
+import msgspec
 import pytest
 
 from runtime.bus.node import Node
@@ -34,11 +34,10 @@ TIMEOUT_S = 60.0
 
 
 # -- a node kind that never comes alive -----------------------------------------------------
-@dataclass(frozen=True)
-class BadSetupParams:
+class BadSetupParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """``raise``: setup raises (exit 1); ``hang``: setup never returns and ignores SIGINT."""
 
-    mode: str = field(default="raise", metadata={"choices": ["raise", "hang"]})
+    mode: Literal["raise", "hang"] = "raise"
 
 
 class BadSetupNode(Node):

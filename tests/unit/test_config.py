@@ -6,11 +6,12 @@ import argparse
 import json
 import subprocess
 import sys
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar
+from typing import Annotated, ClassVar
 
+import msgspec
 import pytest
+from msgspec import Meta
 
 import runtime.cli.launch
 import runtime.launch.launcher
@@ -21,14 +22,13 @@ from runtime.planning import available_planners
 REPO = Path(__file__).resolve().parents[2]
 
 
-@dataclass(frozen=True)
-class PlanTestParams:
+class PlanTestParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters that need whole-config checks: a planner name, a file and a folder."""
 
-    planner: str = field(default="", metadata={"planner": True})
-    model: str = field(default="", metadata={"path": "file"})
-    data_dir: str = field(default="", metadata={"path": "dir"})
-    gain: float = field(default=1.0, metadata={"min": 0.0, "max": 10.0})
+    planner: Annotated[str, Meta(extra={"planner": True})] = ""
+    model: Annotated[str, Meta(extra={"path": "file"})] = ""
+    data_dir: Annotated[str, Meta(extra={"path": "dir"})] = ""
+    gain: Annotated[float, Meta(ge=0.0, le=10.0)] = 1.0
     samples: int = 10
 
 

@@ -104,8 +104,8 @@ def test_the_shipped_learn_config_is_valid() -> None:
     from runtime.planning import get_planner
 
     conf = read_learn_config(REPO / "configs" / "learn.toml")
-    planner = get_planner(conf["planner"], **conf["params"])  # parameters validated here
-    assert planner.get_params()["n_steps"] == conf["params"]["n_steps"]
+    planner = get_planner(conf.planner, **conf.params)  # parameters validated here
+    assert planner.get_params()["n_steps"] == conf.params["n_steps"]
 
 
 @pytest.mark.parametrize(

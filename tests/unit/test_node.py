@@ -13,14 +13,15 @@ import sys
 import threading
 import time
 import types
-from dataclasses import dataclass, field
 from importlib.metadata import EntryPoint
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import msgpack
+import msgspec
 import pytest
 import zenoh
+from msgspec import Meta
 
 import runtime.bus.node
 import runtime.bus.node_main as node_main
@@ -46,21 +47,18 @@ from runtime.nodes.echo import EchoNode, EchoParams, TickerNode
 # ------------------------------------------------------------------------------ parameters
 
 
-@dataclass(frozen=True)
-class P:
-    rate_hz: float = field(default=100.0, metadata={"min": 1, "max": 5000, "help": "rate"})
-    count: int = field(default=3, metadata={"min": 0})
+class P(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    rate_hz: Annotated[float, Meta(ge=1, le=5000, description="rate")] = 100.0
+    count: Annotated[int, Meta(ge=0)] = 3
     enabled: bool = True
-    label: str = field(default="a", metadata={"choices": ["a", "b"]})
-    arms: list[str] = field(
-        default_factory=lambda: ["right"], metadata={"choices": ["right", "left"]}
-    )
-    gains: list[float] = field(default_factory=lambda: [1.0, 2.0], metadata={"min": 0})
+    label: Literal["a", "b"] = "a"
+    arms: list[Literal["right", "left"]] = msgspec.field(default_factory=lambda: ["right"])
+    gains: list[Annotated[float, Meta(ge=0)]] = msgspec.field(default_factory=lambda: [1.0, 2.0])
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     scales: tuple[float, ...] = (1.0,)
     model: Path | None = None
     style: Literal["fast", "slow"] = "fast"
-    extra: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = msgspec.field(default_factory=dict)
 
 
 def test_build_params_defaults_and_conversions() -> None:
@@ -121,8 +119,7 @@ def test_build_params_cross_field_check_is_prefixed() -> None:
 
 
 def test_build_params_required_field() -> None:
-    @dataclass(frozen=True)
-    class Req:
+    class Req(msgspec.Struct, frozen=True):
         needed: int
 
     with pytest.raises(ValueError, match=r"w\.needed: missing"):
