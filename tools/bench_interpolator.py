@@ -23,15 +23,15 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import platform
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
+from typing import Any
 
 import numpy as np
 import ruckig
+from benchlib import Report, add_json_argument, named_rows, timing_columns
 
 from runtime.bus.messages import Setpoint, encode
 from runtime.control.interpolation import ArmInterpolator, Interpolator, Limits
@@ -200,21 +200,17 @@ def run(ticks: int = 20_000, warmup: int = 500) -> dict[str, object]:
     }
 
 
-def format_table(report: dict[str, object]) -> str:
-    """The timings as a fixed-width text table, then the tracking summary."""
-    lines = [f"{'measurement':<22}{'n':>8}{'p50 us':>10}{'p99 us':>10}{'max us':>10}"]
-    for name, row in report["timings_us"].items():  # type: ignore[union-attr]
-        lines.append(
-            f"{name:<22}{row['n']:>8}{row['p50_us']:>10.1f}{row['p99_us']:>10.1f}"
-            f"{row['max_us']:>10.1f}"
-        )
-    for name, row in report["tracking"].items():  # type: ignore[union-attr]
-        lines.append(
+def report_of(data: dict[str, Any]) -> Report:
+    """The timings as a table, then the tracking summary."""
+    out = Report(data)
+    out.add_table(named_rows(data["timings_us"]), timing_columns())
+    for name, row in data["tracking"].items():
+        out.add_text(
             f"tracking[{name}, horizon {row['horizon_s']:.3f} s]: "
             f"max {row['max_error_m'] * 1e3:.3f} mm, mean {row['mean_error_m'] * 1e3:.3f} mm, "
             f"peak acceleration {row['peak_acceleration_m_s2']:.2f} m/s^2"
         )
-    return "\n".join(lines)
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -222,16 +218,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--ticks", type=int, default=20_000, help="timed ticks per measurement")
     parser.add_argument("--warmup", type=int, default=500, help="untimed ticks first")
-    parser.add_argument("--json", type=Path, default=None, help="write the report here")
+    add_json_argument(parser)
     args = parser.parse_args(argv)
     if args.ticks < 1 or args.warmup < 0:
         parser.error(f"ticks must be >= 1 and warmup >= 0, got {args.ticks}, {args.warmup}")
-    report = run(args.ticks, args.warmup)
-    print(format_table(report))
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    report_of(run(args.ticks, args.warmup)).emit(args.json)
     return 0
 
 

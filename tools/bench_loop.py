@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchlib import machine_info
+from benchlib import Column, Report, add_json_argument, loadavg, table
 
 from runtime.control.loop import FixedRateLoop, get_timer_slack_ns
 
@@ -242,34 +242,20 @@ class Peer:
 # ------------------------------------------------------------------------------ reporting
 
 
-def format_table(rows: list[dict[str, Any]]) -> str:
-    """Fixed-width table of the result rows."""
-    cols = [
-        ("config", "config", "{}"),
-        ("cond", "condition", "{}"),
-        ("p50us", "lateness_p50_us", "{:.1f}"),
-        ("p99us", "lateness_p99_us", "{:.1f}"),
-        ("max_us", "lateness_max_us", "{:.0f}"),
-        (">1ms/10k", "late_over_1ms_per_10k", "{:.1f}"),
-        ("jit99us", "jitter_p99_us", "{:.1f}"),
-        ("skip", "skipped", "{}"),
-        ("margin", "spin_margin_us", "{:.0f}"),
-        ("cpu%", "cpu_percent", "{:.1f}"),
-        ("rt", "rt_priority", "{}"),
-        ("busy%", "machine_busy_percent", "{:.0f}"),
-    ]
-    cells = [[h for h, _, _ in cols]]
-    for r in rows:
-        cells.append(["-" if r[k] is None else f.format(r[k]) for _, k, f in cols])
-    widths = [max(len(c[i]) for c in cells) for i in range(len(cols))]
-    lines = [
-        "  ".join(
-            c.rjust(w) if i else c.ljust(w)
-            for i, (c, w) in enumerate(zip(row, widths, strict=True))
-        )
-        for row in cells
-    ]
-    return "\n".join(lines)
+COLUMNS = [
+    Column("config"),
+    Column("cond", "condition"),
+    Column("p50us", "lateness_p50_us", "{:.1f}"),
+    Column("p99us", "lateness_p99_us", "{:.1f}"),
+    Column("max_us", "lateness_max_us", "{:.0f}"),
+    Column(">1ms/10k", "late_over_1ms_per_10k", "{:.1f}"),
+    Column("jit99us", "jitter_p99_us", "{:.1f}"),
+    Column("skip", "skipped"),
+    Column("margin", "spin_margin_us", "{:.0f}"),
+    Column("cpu%", "cpu_percent", "{:.1f}"),
+    Column("rt", "rt_priority"),
+    Column("busy%", "machine_busy_percent", "{:.0f}"),
+]
 
 
 def recommend(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -313,7 +299,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--work-us", type=float, default=0.0, help="busy body per tick")
     parser.add_argument("--peer-work-us", type=float, default=100.0, help="peer's busy body")
-    parser.add_argument("--json", type=Path, default=None, help="write the results here")
+    add_json_argument(parser)
     parser.add_argument("--peer", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--peer-max-seconds", type=float, default=60.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -347,30 +333,22 @@ def main(argv: list[str] | None = None) -> int:
                 peers.append(peer.stats)
             row["condition"] = condition
             rows.append({k: row[k] for k in RESULT_KEYS})
-            print(format_table(rows[-1:]).splitlines()[1], file=sys.stderr, flush=True)
+            print(table(rows[-1:], COLUMNS).splitlines()[-1], file=sys.stderr, flush=True)
     rec = recommend(rows)
-    print(format_table(rows))
-    print(f"recommended: {rec['config']} ({rec['reason']})")
+    meta = {
+        "rate_hz": args.rate,
+        "seconds": args.seconds,
+        "warmup": args.warmup,
+        "work_us": args.work_us,
+        "peer_work_us": args.peer_work_us,
+    }
+    data = {"meta": meta, "results": rows, "peer_stats": peers, "recommendation": rec}
+    out = Report(data, machine_key="meta", loadavg=loadavg())
+    out.add_table(rows, COLUMNS)
+    out.add_text(f"recommended: {rec['config']} ({rec['reason']})")
     for r in rec.get("with_rt_priority", []):
-        print(f"with SCHED_FIFO: {r['config']} p99 {r['lateness_p99_us']:.1f} us (peer)")
-    if args.json is not None:
-        report = {
-            "meta": {
-                "rate_hz": args.rate,
-                "seconds": args.seconds,
-                "warmup": args.warmup,
-                "work_us": args.work_us,
-                "peer_work_us": args.peer_work_us,
-                **machine_info(
-                    loadavg=list(os.getloadavg()) if hasattr(os, "getloadavg") else None
-                ),
-            },
-            "results": rows,
-            "peer_stats": peers,
-            "recommendation": rec,
-        }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2))
+        out.add_text(f"with SCHED_FIFO: {r['config']} p99 {r['lateness_p99_us']:.1f} us (peer)")
+    out.emit(args.json)
     return 0
 
 

@@ -13,16 +13,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
-import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import msgpack
 import numpy as np
+from benchlib import Column, Report, add_json_argument, time_per_call
 
 from runtime.bus.messages import (
     MasterPose,
@@ -68,27 +66,6 @@ def samples() -> dict[str, Message]:
     }
 
 
-def time_per_call(fn: Callable[[], Any], seconds: float) -> float:
-    """Seconds per call of ``fn``, the best of 5 batches each lasting about ``seconds / 5``."""
-    n = 1
-    while True:  # calibrate a batch size lasting about 1/5 of the budget
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        dt = time.perf_counter() - t0
-        if dt > seconds / 50 or n > 10**7:
-            break
-        n *= 4
-    batch = max(1, int(n * (seconds / 5) / max(dt, 1e-9)))
-    best = float("inf")
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for _ in range(batch):
-            fn()
-        best = min(best, (time.perf_counter() - t0) / batch)
-    return best
-
-
 def run(seconds: float) -> list[dict[str, Any]]:
     """Measure every sample; one row per (message, operation)."""
     rows = []
@@ -114,13 +91,13 @@ def run(seconds: float) -> list[dict[str, Any]]:
     return rows
 
 
-def print_table(rows: list[dict[str, Any]]) -> None:
-    print(f"{'message':<16} {'op':<13} {'us/call':>9} {'calls/s':>11} {'bytes':>7}")
-    for r in rows:
-        print(
-            f"{r['message']:<16} {r['op']:<13} {r['us_per_call']:>9.2f} "
-            f"{r['calls_per_s']:>11.0f} {r['payload_bytes']:>7d}"
-        )
+COLUMNS = [
+    Column("message"),
+    Column("op", align="<"),
+    Column("us/call", "us_per_call", "{:.2f}"),
+    Column("calls/s", "calls_per_s", "{:.0f}"),
+    Column("bytes", "payload_bytes"),
+]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,21 +105,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--seconds", type=float, default=0.5, help="time budget per measurement (s)"
     )
-    parser.add_argument("--json", type=Path, default=None, help="write the results here")
+    add_json_argument(parser)
     args = parser.parse_args(argv)
     if not args.seconds > 0:
         parser.error(f"--seconds must be > 0, got {args.seconds}")
     rows = run(args.seconds)
-    print_table(rows)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        meta = {
-            "python": sys.version.split()[0],
-            "msgpack": ".".join(map(str, msgpack.version)),
-            "machine": platform.machine(),
-            "seconds_per_measurement": args.seconds,
-        }
-        args.json.write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
+    meta = {
+        "python": sys.version.split()[0],
+        "msgpack": ".".join(map(str, msgpack.version)),
+        "machine": platform.machine(),
+        "seconds_per_measurement": args.seconds,
+    }
+    out = Report({"meta": meta, "results": rows}, machine_key="meta")
+    out.add_table(rows, COLUMNS)
+    out.emit(args.json)
     return 0
 
 

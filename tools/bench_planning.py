@@ -21,15 +21,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
+from benchlib import Column, Report, add_json_argument
 
 from plugins.dtw_lwr import DTWLWRPlanner, dtw
 from runtime.planning import Demonstration
@@ -180,32 +179,37 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def print_table(report: dict[str, Any]) -> None:
-    """The report as three small tables."""
-    print(f"{'plan: N':>10} {'D':>3} {'M':>3} {'calls':>6} {'median ms':>10} {'p99 ms':>8}")
-    for r in report["plan"]:
-        print(
-            f"{r['n_steps']:>10} {r['n_dims']:>3} {r['n_demos']:>3} {r['calls']:>6} "
-            f"{r['median_ms']:>10.4f} {r['p99_ms']:>8.4f}"
-        )
-    f = report["fit"]
-    print(
+PLAN_COLUMNS = [
+    Column("plan: N", "n_steps", align=">"),
+    Column("D", "n_dims"),
+    Column("M", "n_demos"),
+    Column("calls"),
+    Column("median ms", "median_ms", "{:.4f}"),
+    Column("p99 ms", "p99_ms", "{:.4f}"),
+]
+DTW_COLUMNS = [
+    Column("dtw: n", "n_samples", align=">"),
+    Column("d", "n_dims"),
+    Column("ours ms", "ours_ms", "{:.3f}"),
+    Column("dd matrix+path", "dtaidistance_matrix_path_ms", "{:.3f}"),
+    Column("ratio", "ratio_matrix_path", "{:.2f}"),
+    Column("dd path", "dtaidistance_path_ms", "{:.3f}"),
+    Column("ratio", "ratio_path", "{:.2f}"),
+]
+
+
+def report_of(data: dict[str, Any]) -> Report:
+    """The report as two small tables and a line about the fit."""
+    out = Report(data, machine_key="machine_info")
+    out.add_table(data["plan"], PLAN_COLUMNS)
+    f = data["fit"]
+    out.add_text(
         f"fit: {f['n_demos']} demos x {f['n_samples']} samples, D = {f['n_dims']}, "
         f"N = {f['n_steps']}: median {f['median_s']:.3f} s (max {f['max_s']:.3f} s, "
         f"{f['n_iter']} rounds, converged {f['converged']})"
     )
-    print(
-        f"{'dtw: n':>10} {'d':>3} {'ours ms':>9} {'dd matrix+path':>15} {'ratio':>6} "
-        f"{'dd path':>8} {'ratio':>6}"
-    )
-    for r in report["dtw"]:
-        mp = r.get("dtaidistance_matrix_path_ms", float("nan"))
-        p = r.get("dtaidistance_path_ms", float("nan"))
-        print(
-            f"{r['n_samples']:>10} {r['n_dims']:>3} {r['ours_ms']:>9.3f} {mp:>15.3f} "
-            f"{r.get('ratio_matrix_path', float('nan')):>6.2f} {p:>8.3f} "
-            f"{r.get('ratio_path', float('nan')):>6.2f}"
-        )
+    out.add_table(data["dtw"], DTW_COLUMNS)
+    return out
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -220,7 +224,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--dtw-samples", type=int, default=1000)
     parser.add_argument("--repeat", type=int, default=5, help="repeats of fit and of DTW")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", type=Path, default=None, help="write the report here")
+    add_json_argument(parser)
     args = parser.parse_args(argv)
     for name in ("calls", "demos", "fit_demos", "repeat"):
         if getattr(args, name) < 1:
@@ -234,12 +238,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    report = run(args)
-    print_table(report)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    report_of(run(args)).emit(args.json)
     return 0
 
 

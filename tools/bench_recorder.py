@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from benchlib import machine_info
+from benchlib import Column, Report, add_json_argument
 
 from runtime.bus.keys import Keys
 from runtime.bus.messages import MasterPose, SessionEvent, Stats, decode, encode
@@ -67,10 +67,15 @@ SCENARIOS = (
     "bus_express",
     "crash",
 )
-TABLE = [
-    ("scenario", 15), ("count", 8), ("recorded", 9), ("lost", 5), ("rate_msg_s", 11),
-    ("us_per_msg", 10), ("notes", 0),
-]  # fmt: skip
+COLUMNS = [
+    Column("scenario"),
+    Column("count"),
+    Column("recorded"),
+    Column("lost"),
+    Column("rate_msg_s", fmt="{:,.0f}"),
+    Column("us_per_msg", fmt="{:.2f}"),
+    Column("notes", align="<"),
+]
 
 
 def payloads(count: int) -> list[tuple[str, bytes]]:
@@ -515,22 +520,6 @@ def stream_and_kill(pose: zenoh.Publisher, rec: Proc, rate: float) -> int:
 # -- report -----------------------------------------------------------------------------------
 
 
-def format_table(rows: list[dict[str, Any]]) -> str:
-    """A fixed-width table of the rows."""
-    head = " ".join(f"{name:>{w}}" if w else name for name, w in TABLE)
-    lines = [head, "-" * len(head)]
-    for row in rows:
-        cells = []
-        for name, w in TABLE:
-            v = row.get(name)
-            if isinstance(v, float):
-                v = f"{v:,.0f}" if name == "rate_msg_s" else f"{v:.2f}"
-            text = "-" if v is None else str(v)
-            cells.append(f"{text:>{w}}" if w else text)
-        lines.append(" ".join(cells))
-    return "\n".join(lines)
-
-
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=200_000, help="messages per scenario")
@@ -542,7 +531,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--scenarios", default=",".join(SCENARIOS), help=f"comma-separated, from {SCENARIOS}"
     )
-    parser.add_argument("--json", type=Path, default=None, help="write the results here")
+    add_json_argument(parser)
     parser.add_argument("--raw-sub", nargs=4, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.raw_sub is not None:
@@ -582,17 +571,10 @@ def main(argv: list[str] | None = None) -> int:
         for scenario in args.scenarios:
             rows.append(run_scenario(scenario, args, Path(tmp)))
             print(f"done {scenario}", file=sys.stderr)
-    print(format_table(rows))
-    if args.json is not None:
-        report = {
-            "benchmark": "recorder",
-            "count": args.count,
-            "rate_hz": args.rate,
-            "machine": machine_info(),
-            "rows": rows,
-        }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2), encoding="utf-8")
+    data = {"benchmark": "recorder", "count": args.count, "rate_hz": args.rate, "rows": rows}
+    out = Report(data)
+    out.add_table(rows, COLUMNS)
+    out.emit(args.json)
     return 0 if all(r.get("lost") in (0, None) for r in rows) else 1
 
 

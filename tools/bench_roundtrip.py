@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 import zenoh
-from benchlib import machine_info
+from benchlib import Column, Report, add_json_argument
 
 from runtime.bus.messages import MasterPose, MessageError, decode, encode
 from runtime.bus.zenoh_config import ZenohSection
@@ -316,21 +316,13 @@ def summarise(scenario: str, rtt_ns: np.ndarray, rate_hz: float, send_late_ns: i
     return row
 
 
-def format_table(rows: list[dict[str, Any]]) -> str:
-    """A fixed-width table of the rows."""
-    cols = [
-        ("scenario", 15), ("sent", 7), ("lost", 5), ("p50_us", 8), ("p90_us", 8),
-        ("p99_us", 8), ("p999_us", 9), ("max_us", 9), ("send_late_p99_us", 17),
-    ]  # fmt: skip
-    head = " ".join(f"{name:>{w}}" for name, w in cols)
-    lines = [head, "-" * len(head)]
-    for row in rows:
-        cells = []
-        for name, w in cols:
-            v = row.get(name)
-            cells.append(f"{'-' if v is None else v:>{w}}")
-        lines.append(" ".join(cells))
-    return "\n".join(lines)
+COLUMNS = [
+    Column(name)
+    for name in (
+        "scenario", "sent", "lost", "p50_us", "p90_us", "p99_us", "p999_us", "max_us",
+        "send_late_p99_us",
+    )
+]  # fmt: skip
 
 
 def raw_echo(spec_path: Path) -> int:
@@ -364,7 +356,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=",".join(SCENARIOS),
         help=f"comma-separated, from {', '.join(SCENARIOS)}",
     )
-    parser.add_argument("--json", type=Path, default=None, help="write the results here")
+    add_json_argument(parser)
     parser.add_argument("--raw-echo", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.raw_echo is not None:
@@ -389,19 +381,10 @@ def main(argv: list[str] | None = None) -> int:
         for scenario in args.scenarios:
             rows.append(run_scenario(scenario, args.count, args.rate, Path(tmp)))
             print(f"done {scenario}", file=sys.stderr)
-    print(format_table(rows))
-    if args.json is not None:
-        report = {
-            "benchmark": "roundtrip",
-            "count": args.count,
-            "rate_hz": args.rate,
-            "machine": machine_info(
-                zenoh=zenoh.__version__ if hasattr(zenoh, "__version__") else None
-            ),
-            "rows": rows,
-        }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2), encoding="utf-8")
+    data = {"benchmark": "roundtrip", "count": args.count, "rate_hz": args.rate, "rows": rows}
+    out = Report(data, zenoh=getattr(zenoh, "__version__", None))
+    out.add_table(rows, COLUMNS)
+    out.emit(args.json)
     return 0 if all(r["received"] > 0 for r in rows) else 1
 
 

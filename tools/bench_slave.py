@@ -22,16 +22,16 @@ many setpoints were refused (0 expected). Prints a table; ``--json PATH`` writes
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pybullet as pb
+from benchlib import Report, add_json_argument, named_rows, timing_columns
 
 from sim.instruments import COLLISION_METHODS, SlaveSim
 from sim.scene import DEFAULT_SCENE, NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP
@@ -171,20 +171,16 @@ def run(steps: int = 5000, warmup: int = 200, rate_hz: float = 1000.0) -> dict[s
     }
 
 
-def format_table(report: dict[str, object]) -> str:
-    """The timings as a fixed-width text table, then the tracking summary."""
-    lines = [f"{'measurement':<28}{'n':>7}{'p50 us':>10}{'p99 us':>10}{'max us':>10}"]
-    for name, row in report["timings_us"].items():
-        lines.append(
-            f"{name:<28}{row['n']:>7}{row['p50_us']:>10.1f}{row['p99_us']:>10.1f}"
-            f"{row['max_us']:>10.1f}"
-        )
-    for method, row in report["tracking"].items():
-        lines.append(
+def report_of(data: dict[str, Any]) -> Report:
+    """The timings as a table, then the tracking summary."""
+    out = Report(data)
+    out.add_table(named_rows(data["timings_us"]), timing_columns())
+    for method, row in data["tracking"].items():
+        out.add_text(
             f"tracking[{method}]: max |measured tip - setpoint| = {row['max_error_m']:.3g} m, "
             f"refused setpoints = {row['refused']}"
         )
-    return "\n".join(lines)
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -193,19 +189,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=5000, help="timed steps per measurement")
     parser.add_argument("--warmup", type=int, default=200, help="untimed steps first")
     parser.add_argument("--rate", type=float, default=1000.0, help="step rate (Hz)")
-    parser.add_argument("--json", type=Path, default=None, help="write the report here")
+    add_json_argument(parser)
     args = parser.parse_args(argv)
     if args.steps < 1 or args.warmup < 0 or not args.rate > 0:
         parser.error(
             f"steps must be >= 1, warmup >= 0 and rate > 0, got {args.steps}, "
             f"{args.warmup}, {args.rate}"
         )
-    report = run(args.steps, args.warmup, args.rate)
-    print(format_table(report))
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    report_of(run(args.steps, args.warmup, args.rate)).emit(args.json)
     return 0
 
 

@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import argparse
 import bisect
-import json
 import os
 import subprocess
 import sys
@@ -62,7 +61,7 @@ from typing import Any
 import numpy as np
 import zenoh
 from bench_roundtrip import NodeProc, free_port, wait_alive
-from benchlib import machine_info
+from benchlib import Column, Report, add_json_argument, machine_info, named_rows
 
 from runtime.bus.keys import Keys
 from runtime.bus.messages import (
@@ -478,33 +477,36 @@ def uptime() -> str:
 # --------------------------------------------------------------------------------------------
 
 
-def format_table(report: dict[str, Any]) -> str:
-    """Latency table, then a table of the nodes."""
-    lines = [f"{'stage':<22}" + "".join(f"{k:>10}" for k in LATENCY_KEYS)]
-    lines.append("-" * len(lines[0]))
-    for stage, row in report["latency_us"].items():
-        cells = "".join(f"{'-' if row[k] is None else row[k]:>10}" for k in LATENCY_KEYS)
-        lines.append(f"{stage:<22}{cells}")
-    cols = [
-        ("ticks", "ticks"), ("overruns", "overruns"), ("late_ticks", "late>1ms"),
-        ("lateness_p50_us", "late_p50"), ("lateness_p99_us", "late_p99"),
-        ("lateness_max_us", "late_max"), ("loop_work_us_per_tick", "work_us"),
-        ("process_cpu", "proc_cpu"),
-    ]  # fmt: skip
-    lines += ["", f"{'node':<10}" + "".join(f"{h:>10}" for _, h in cols)]
-    lines.append("-" * len(lines[-1]))
-    for name, row in report["nodes"].items():
-        cells = "".join(f"{'-' if row.get(k) is None else row[k]:>10}" for k, _ in cols)
-        lines.append(f"{name:<10}{cells}")
-    c = report["counts"]
-    lines += [
+NODE_COLUMNS = [
+    Column("node", "name"),
+    *(
+        Column(header, key)
+        for key, header in (
+            ("ticks", "ticks"), ("overruns", "overruns"), ("late_ticks", "late>1ms"),
+            ("lateness_p50_us", "late_p50"), ("lateness_p99_us", "late_p99"),
+            ("lateness_max_us", "late_max"), ("loop_work_us_per_tick", "work_us"),
+            ("process_cpu", "proc_cpu"),
+        )
+    ),
+]  # fmt: skip
+
+
+def report_of(data: dict[str, Any]) -> Report:
+    """Latency table, then a table of the nodes, then the counts and the load."""
+    out = Report(data)
+    latency = [Column("stage", "name"), *(Column(k) for k in LATENCY_KEYS)]
+    out.add_table(named_rows(data["latency_us"]), latency)
+    out.add_text("")
+    out.add_table(named_rows(data["nodes"]), NODE_COLUMNS)
+    c = data["counts"]
+    out.add_text(
         "",
         f"steps {c['steps']}, moving setpoints applied {c['moving_setpoints_applied']}, "
         f"superseded {c['moving_setpoints_superseded']}, faults {c['faults'] or 'none'}; "
-        f"benchmark process CPU {report['bench_process_cpu']}",
-        f"load: {report['machine']['uptime']}",
-    ]
-    return "\n".join(lines)
+        f"benchmark process CPU {data['bench_process_cpu']}",
+        f"load: {data['machine']['uptime']}",
+    )
+    return out
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -518,7 +520,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         help="busy-wait margin of both nodes' loops (us); default: adaptive; 0: sleep only",
     )
-    parser.add_argument("--json", type=Path, default=None, help="write the report here")
+    add_json_argument(parser)
     args = parser.parse_args(argv)
     if not 0 < args.seconds <= 3600:
         parser.error(f"--seconds must be in (0, 3600], got {args.seconds}")
@@ -538,11 +540,7 @@ def main(argv: list[str] | None = None) -> int:
         report = run(
             args.seconds, args.step_mm * 1e-3, args.cycle_ms * 1e-3, Path(tmp), args.spin_us
         )
-    print(format_table(report))
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
-        print(f"wrote {args.json}")
+    report_of(report).emit(args.json)
     ok = all(report["latency_us"][s]["n"] > 0 for s in STAGES)
     return 0 if ok else 1
 
