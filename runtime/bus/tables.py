@@ -15,8 +15,10 @@ in the field types, where msgspec checks them::
 - ``Meta(description=...)``: the one line of ``lfd`` listings (:func:`describe`);
 - ``Meta(extra={"path": "file"|"dir"})`` and ``Meta(extra={"planner": True})``: checked by
   :mod:`runtime.launch.config`, which knows the launch file's folder and the planners;
+  ``Meta(extra={"expected": "an endpoint like ..."})``: what an error says was expected;
 - ``pathlib.Path`` fields take a non-empty string; ``Any`` takes any TOML/JSON value;
-- ``__post_init__`` may raise ``ValueError`` for checks across fields.
+- ``__post_init__`` may raise ``ValueError`` for checks across fields; a message that starts
+  with a field's name (``"keys[0]: ..."``) is reported at that key (``WHERE.keys[0]: ...``).
 
 :func:`convert` runs ``msgspec.convert`` (strict: no string to number, no float to integer; an
 integer is a valid float) after refusing NaN and infinity anywhere, and rewords msgspec's error
@@ -233,7 +235,7 @@ def _reword(message: str, raw: Any, cls: type, where: str, wording: Wording) -> 
     top = segments[0][0] if segments and segments[0][0] else None
     field_match = _FIELD_RE.match(reason)
     if path is None and field_match is None and not reason.startswith("Expected `"):
-        return TableError(f"{where}: {reason}")  # __post_init__ refused the table
+        return _post_init_error(reason, cls, where)
     value, tp, at = _locate(raw, cls, segments)
     key = f"{where}{at}"
     if field_match is not None:
@@ -242,6 +244,14 @@ def _reword(message: str, raw: Any, cls: type, where: str, wording: Wording) -> 
         problem = "missing (no default)" if missing else "unknown key"
         return TableError(f"{key}.{name}: {problem}", top or name)
     return TableError(f"{key}: {_expected(reason, value, tp, wording)}", top)
+
+
+def _post_init_error(reason: str, cls: type, where: str) -> TableError:
+    """``__post_init__`` refused the table; ``"KEY: ..."`` or ``"KEY[i]: ..."`` names a field."""
+    match = re.match(r"([A-Za-z_]\w*)[:\[]", reason)
+    if match and match.group(1) in field_names(cls):
+        return TableError(f"{where}.{reason}", match.group(1))
+    return TableError(f"{where}: {reason}")
 
 
 def _locate(raw: Any, cls: type, segments: list[tuple[str, str]]) -> tuple[Any, Any, str]:
@@ -286,6 +296,9 @@ def _expected(reason: str, value: Any, tp: Any, wording: Wording) -> str:
 
 
 def _phrase(tp: Any, metas: list[msgspec.Meta], wording: Wording) -> str:
+    declared = next((m.extra["expected"] for m in metas if "expected" in (m.extra or {})), None)
+    if declared is not None:
+        return declared
     origin = get_origin(tp) or tp
     if origin is Literal:
         return f"one of {wording.choices(get_args(tp))}"

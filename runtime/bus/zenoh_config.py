@@ -36,13 +36,15 @@ rejected with an error that names the field to use instead.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import re
-from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any, Literal
 
+import msgspec
 import zenoh
+from msgspec import Meta
+
+from runtime.bus import tables
 
 MODES = ("peer", "client", "router")
 DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
@@ -64,8 +66,13 @@ def _default_listen() -> list[str]:
     return list(DEFAULT_LISTEN)
 
 
-@dataclass(frozen=True)
-class ZenohSection:
+Endpoints = Annotated[list[str], Meta(extra={"expected": "a list of endpoints"})]
+"""Checked one by one by :func:`check_endpoint` (``__post_init__``)."""
+ZENOH_WORDING = tables.Wording(show=repr, choices=", ".join)
+"""``[zenoh].mode: expected one of peer, client, router, got 'server'``."""
+
+
+class ZenohSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Validated Zenoh settings shared by every node of one launch.
 
     Parameters
@@ -84,12 +91,18 @@ class ZenohSection:
         Further Zenoh configuration, ``{"config/path": json_value}``, inserted verbatim.
     """
 
-    mode: str = "peer"
-    listen: list[str] = field(default_factory=_default_listen)
-    connect: list[str] = field(default_factory=list)
+    mode: Literal[MODES] = "peer"
+    listen: Endpoints = msgspec.field(default_factory=_default_listen)
+    connect: Endpoints = msgspec.field(default_factory=list)
     multicast_scouting: bool = False
     gossip_scouting: bool = True
-    extra: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = msgspec.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("listen", "connect"):
+            for i, endpoint in enumerate(getattr(self, name)):
+                check_endpoint(endpoint, f"{name}[{i}]")
+        _check_extra(self.extra, "extra")
 
     @classmethod
     def from_dict(cls, d: Any, where: str = "[zenoh]") -> ZenohSection:
@@ -105,27 +118,14 @@ class ZenohSection:
             d = {}
         if not isinstance(d, dict):
             raise ValueError(f"{where}: expected a table, got {type(d).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
+        known = tables.field_names(cls)
+        unknown = sorted(set(d) - set(known))
         if unknown:
             raise ValueError(
                 f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; "
                 f"allowed: {', '.join(sorted(known))}"
             )
-        kwargs: dict[str, Any] = {}
-        if "mode" in d:
-            kwargs["mode"] = _check_mode(d["mode"], f"{where}.mode")
-        for name in ("listen", "connect"):
-            if name in d:
-                kwargs[name] = _check_endpoints(d[name], f"{where}.{name}")
-        for name in ("multicast_scouting", "gossip_scouting"):
-            if name in d:
-                if not isinstance(d[name], bool):
-                    raise ValueError(f"{where}.{name}: expected true or false, got {d[name]!r}")
-                kwargs[name] = d[name]
-        if "extra" in d:
-            kwargs["extra"] = _check_extra(d["extra"], f"{where}.extra")
-        section = cls(**kwargs)
+        section = tables.convert(d, cls, where, ZENOH_WORDING)
         section.to_zenoh_config(where=where)  # let Zenoh itself reject what it cannot use
         return section
 
@@ -142,8 +142,8 @@ class ZenohSection:
 
     def with_connect(self, *endpoints: str) -> ZenohSection:
         """A copy that also connects to ``endpoints`` (e.g. the launcher's rendezvous)."""
-        added = [e for e in _check_endpoints(list(endpoints), "connect") if e not in self.connect]
-        return dataclasses.replace(self, connect=[*self.connect, *added])
+        added = [e for e in endpoints if e not in self.connect]
+        return msgspec.structs.replace(self, connect=[*self.connect, *added])
 
     def to_zenoh_config(self, where: str = "[zenoh]") -> zenoh.Config:
         """Build the :class:`zenoh.Config` (``extra`` first, then the section's own fields).
@@ -190,21 +190,6 @@ def _short_zerror(exc: Exception) -> str:
     return re.sub(r"\s+at /\S+$", "", text)
 
 
-def _check_mode(value: Any, where: str) -> str:
-    if value not in MODES:
-        raise ValueError(f"{where}: expected one of {', '.join(MODES)}, got {value!r}")
-    return str(value)
-
-
-def _check_endpoints(value: Any, where: str) -> list[str]:
-    if not isinstance(value, list | tuple):
-        raise ValueError(f"{where}: expected a list of endpoints, got {value!r}")
-    out = []
-    for i, item in enumerate(value):
-        out.append(check_endpoint(item, f"{where}[{i}]"))
-    return out
-
-
 def check_endpoint(value: Any, where: str = "endpoint") -> str:
     """Check one Zenoh endpoint ``<protocol>/<address>[?<metadata>][#<config>]``.
 
@@ -222,20 +207,18 @@ def check_endpoint(value: Any, where: str = "endpoint") -> str:
     return value
 
 
-def _check_extra(value: Any, where: str) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ValueError(f"{where}: expected a table of Zenoh config paths, got {value!r}")
+def _check_extra(value: dict[str, Any], where: str) -> None:
     for path in value:
-        if not isinstance(path, str) or not path:
-            raise ValueError(f"{where}: keys must be non-empty Zenoh config paths, got {path!r}")
         normal = path.strip("/")
+        if not normal:
+            raise ValueError(f"{where}: keys must be non-empty Zenoh config paths, got {path!r}")
         if normal in _MANAGED_PATHS:
             raise ValueError(
                 f"{where}[{path!r}]: set by the section itself; use "
                 f"[zenoh].{_MANAGED_PATHS[normal]} instead"
             )
     try:
-        return json.loads(json.dumps(value))
+        json.dumps(value)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{where}: values must be JSON-compatible ({exc})") from None
 

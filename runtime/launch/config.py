@@ -47,7 +47,6 @@ each line as ``FILE: KEY: what was expected, got what``.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import re
 import tomllib
@@ -63,7 +62,7 @@ from msgspec import Meta
 from runtime.bus import tables
 from runtime.bus.keys import KeyExprError, check_node_name, check_prefix
 from runtime.bus.tables import Wording
-from runtime.bus.zenoh_config import ZenohSection
+from runtime.bus.zenoh_config import ZENOH_WORDING, ZenohSection
 
 SECTIONS = ("system", "zenoh", "launch", "nodes")
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
@@ -460,20 +459,15 @@ def _zenoh_section(raw: Any, check: _Checker) -> ZenohSection | None:
     table = check.table(raw, "zenoh")
     if table is None:
         return None
-    known = [f.name for f in dataclasses.fields(ZenohSection)]
+    known = tables.field_names(ZenohSection)
     check.unknown_keys(table, known, "zenoh")
     n_errors = len(check.errors)
-    where = f"{check.where}: zenoh"
-    for key in known:  # one key at a time, so that every bad key is reported
-        if key in table:
-            try:
-                ZenohSection.from_dict({key: table[key]}, where)
-            except ValueError as exc:
-                check.errors.append(str(exc))
-    if len(check.errors) > n_errors:
+    values = {k: v for k, v in table.items() if k in known}
+    section = check.convert(values, ZenohSection, "zenoh", ZENOH_WORDING)
+    if section is None or len(check.errors) > n_errors:
         return None
     try:
-        section = ZenohSection.from_dict({k: v for k, v in table.items() if k in known}, where)
+        section.to_zenoh_config(where=f"{check.where}: zenoh")  # what Zenoh itself refuses
     except ValueError as exc:
         check.errors.append(str(exc))
         return None

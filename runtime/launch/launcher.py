@@ -278,13 +278,13 @@ class Launcher:
     # -- Zenoh -----------------------------------------------------------------------------
     def _launcher_section(self) -> Any:
         """The launcher's own Zenoh section: the rendezvous peer (or a client of the routers)."""
-        import dataclasses
+        import msgspec
 
         section = self.config.zenoh
         if section.mode == "client":
-            return dataclasses.replace(section, listen=[])
+            return msgspec.structs.replace(section, listen=[])
         self.rendezvous = f"tcp/127.0.0.1:{free_loopback_port()}"
-        return dataclasses.replace(section, mode="peer", listen=[self.rendezvous])
+        return msgspec.structs.replace(section, mode="peer", listen=[self.rendezvous])
 
     def _open_session(self) -> None:
         import zenoh

@@ -90,3 +90,21 @@ def test_describe_and_to_builtins() -> None:
     data = tables.to_builtins(T(nested=[(1.0, 2.0)], folder=Path("x")))
     assert data["nested"] == [[1.0, 2.0]] and data["folder"] == "x"
     assert tables.convert(data, T, "w") == T(nested=[(1.0, 2.0)], folder=Path("x"))
+
+
+class Keys(msgspec.Struct, frozen=True):
+    keys: list[str] = msgspec.field(default_factory=list)
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        for i, key in enumerate(self.keys):
+            if not key:
+                raise ValueError(f"keys[{i}]: empty key")
+
+
+def test_a_post_init_message_naming_a_field_is_reported_at_that_key() -> None:
+    with pytest.raises(TableError) as info:
+        tables.convert({"keys": ["a", ""]}, Keys, "w")
+    assert str(info.value) == "w.keys[1]: empty key" and info.value.field == "keys"
+    table, good, errors = tables.convert_each({"keys": [""], "note": "n"}, Keys, "w")
+    assert table is None and good == {"note": "n"} and errors == ["w.keys[0]: empty key"]
