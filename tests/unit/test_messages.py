@@ -575,11 +575,14 @@ def test_message_error_pickles_and_numpy_scalars_are_accepted() -> None:
     assert exc.value.field == "PlannerSelect.params['d']"
 
 
-def test_benchmark_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_benchmark_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     import importlib.util
     import json
 
     path = Path(__file__).resolve().parents[2] / "tools" / "bench_messages.py"
+    monkeypatch.syspath_prepend(str(path.parent))  # its benchlib, as when run as a script
     spec = importlib.util.spec_from_file_location("bench_messages", path)
     assert spec is not None and spec.loader is not None
     bench = importlib.util.module_from_spec(spec)
