@@ -16,6 +16,8 @@ key                                       message             publisher -> subsc
 ``lfd/session/event``                     SessionEvent        master/executive -> recorder
 ``lfd/planner/plan``                      PlanRequest (query) -> PlanReply (reply)
 ``lfd/planner/select``                    PlannerSelect (query) -> Ack (reply)
+``lfd/planner/status``                    (query, no payload) -> PlannerStatus (reply)
+``lfd/planner/plans``                     PlanReply           planner -> recorder, rerun bridge
 ``lfd/stats/{node}``                      Stats               every node, 1 Hz
 ``lfd/fault/{node}``                      FaultEvent          any node, when it happens
 ``lfd/heartbeat/{node}``                  Heartbeat           every node, 1 Hz
@@ -39,6 +41,7 @@ from runtime.bus.messages import (
     Message,
     OperatingState,
     PlannerSelect,
+    PlannerStatus,
     PlanReply,
     PlanRequest,
     SessionEvent,
@@ -151,6 +154,14 @@ class Keys:
         """Queryable: :class:`PlannerSelect` payload, :class:`Ack` reply."""
         return f"{self._p}planner/select"
 
+    def planner_status(self) -> str:
+        """Queryable: no payload, :class:`PlannerStatus` reply."""
+        return f"{self._p}planner/status"
+
+    def planner_plans(self) -> str:
+        """Every :class:`PlanReply` the planner node served, published as it answers."""
+        return f"{self._p}planner/plans"
+
     # -- per node -----------------------------------------------------------------------------
 
     def operating_state(self, node: str) -> str:
@@ -248,7 +259,8 @@ class Keys:
         return None
 
     def reply_type(self, key: str) -> type[Message] | None:
-        """Reply message class of a queryable ``key`` (``planner/plan``, ``planner/select``)."""
+        """Reply message class of a queryable ``key`` (``planner/plan``, ``planner/select``,
+        ``planner/status``)."""
         rest = self.relative(key)
         return _REPLY_TYPES.get(rest) if rest is not None else None
 
@@ -263,6 +275,7 @@ _FIXED_TYPES: dict[str, type[Message]] = {
     "session/event": SessionEvent,
     "planner/plan": PlanRequest,
     "planner/select": PlannerSelect,
+    "planner/plans": PlanReply,
 }
 _PER_NODE_TYPES: dict[str, type[Message]] = {
     "stats": Stats,
@@ -272,4 +285,5 @@ _PER_NODE_TYPES: dict[str, type[Message]] = {
 _REPLY_TYPES: dict[str, type[Message]] = {
     "planner/plan": PlanReply,
     "planner/select": Ack,
+    "planner/status": PlannerStatus,
 }

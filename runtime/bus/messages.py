@@ -56,8 +56,10 @@ SESSION_EVENTS = (
     "reset",
     "execute_start",
     "execute_end",
+    "planner_select",
 )
-"""Values of :attr:`SessionEvent.event`."""
+"""Values of :attr:`SessionEvent.event` (``planner_select``: the planner node swapped its
+planner; ``detail`` is a JSON object, see docs/protocol.md)."""
 
 SEVERITIES = ("info", "warning", "error", "fatal")
 """Values of :attr:`FaultEvent.severity`."""
@@ -75,6 +77,19 @@ FAULT_CODES = (
     "internal",
 )
 """Well-known fault codes; any identifier matching ``[a-z][a-z0-9_]*`` is accepted."""
+
+PLAN_ERROR_CODES = (
+    "bad_request",
+    "unknown_task",
+    "wrong_planner",
+    "no_model",
+    "bad_dimension",
+    "no_measured_state",
+    "outside_coverage",
+    "planner_error",
+    "internal",
+)
+"""Values of :attr:`PlanReply.code` when ``ok`` is false (an open set: any identifier)."""
 
 REASONS = (
     "not_msgpack",
@@ -447,6 +462,12 @@ _ARM_LIST = _str_tuple_checker(_check_arm, 1, unique=True)
 _FLOAT_MAP = _dict_checker(_check_float)
 _INT_MAP = _dict_checker(_check_int)
 _SCALAR_MAP = _dict_checker(_check_scalar)
+_OPT_SCALAR_MAP = _dict_checker(_optional(_check_scalar))
+
+
+def _check_code(value: Any, where: str) -> str:
+    """An identifier, or the empty string (no code)."""
+    return value if value == "" else _check_ident(value, where)
 
 
 # --------------------------------------------------------------------------------------------
@@ -572,19 +593,28 @@ class PlanRequest(Message):
     ----------
     request_id : str
         Chosen by the requester, echoed in the reply.
-    initial_condition : tuple of floats
-        The query, shape (K,), K >= 1 (left tip minus right tip, eq. 12).
+    initial_condition : tuple of floats or None
+        The query, shape (K,), K >= 1 (left tip minus right tip, eq. 12); ``None`` together
+        with ``from_measured``.
     planner : str or None
         Planner that must answer; ``None`` means the planner currently selected.
     n_steps : int or None
         Number of trajectory samples (>= 2); ``None`` means the planner's own setting.
+    task : str
+        Task whose model plans; empty means the only task the planner node serves.
+    from_measured : bool
+        Take the initial condition from the slave's newest measured tips (left minus right,
+        eq. 12) instead of ``initial_condition`` (which must then be ``None``).
     """
 
     KIND: ClassVar[str] = "plan_request"
     request_id: str = _spec(_check_str)
-    initial_condition: tuple[float, ...] = _spec(_vector_checker(None, 1))
+    initial_condition: tuple[float, ...] | None = _spec(_optional(_vector_checker(None, 1)), None)
     planner: str | None = _spec(_optional(_check_str), None)
     n_steps: int | None = _spec(_optional(_int_checker(2)), None)
+    # -- added with the planner node (issue 9); defaults keep older senders valid --
+    task: str = _spec(_check_str, "")
+    from_measured: bool = _spec(_check_bool, False)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -761,6 +791,30 @@ class PlanReply(Message):
         Why planning failed (empty when ``ok``).
     trajectory : TrajectoryMsg or None
         The plan; on the wire a complete trajectory map (with its own ``v`` and ``kind``).
+    code : str
+        Empty when ``ok``; else what failed, an identifier (see :data:`PLAN_ERROR_CODES`).
+    task : str
+        The task planned for (empty when the request named none and none could be chosen).
+    initial_condition : tuple of floats or None
+        The initial condition planned from (the request's, or the measured one), shape (K,).
+    planner : str
+        Name of the planner that answered.
+    params : dict of str to bool, int, float, str or None
+        Its parameters (``None``: chosen automatically at fit time).
+    plan_ms : float
+        Planning time in the planner node (ms), from the request's arrival to the plan.
+    weights : tuple of floats
+        Equivalent weight of each training demonstration in the plan, shape (M,).
+    n_in_kernel : int or None
+        Demonstrations in the planner's kernel (``None`` when the planner has no kernel).
+    nearest_distance : float or None
+        Distance from the initial condition to the nearest training initial condition.
+    coverage_radius : float or None
+        Largest ``nearest_distance`` the node accepts for this task (``None``: unchecked).
+    min_demo_duration_s : float or None
+        Duration of the shortest demonstration of the task's model (s).
+    n_demos : int
+        Demonstrations in the task's model (0 when unknown).
     """
 
     KIND: ClassVar[str] = "plan_reply"
@@ -768,6 +822,19 @@ class PlanReply(Message):
     ok: bool = _spec(_check_bool)
     error: str = _spec(_check_str, "")
     trajectory: TrajectoryMsg | None = _spec(_OPT_TRAJECTORY, None)  # noqa: RUF009 (a field)
+    # -- added with the planner node (issue 9); defaults keep older senders valid --
+    code: str = _spec(_check_code, "")
+    task: str = _spec(_check_str, "")
+    initial_condition: tuple[float, ...] | None = _spec(_optional(_vector_checker(None, 1)), None)
+    planner: str = _spec(_check_str, "")
+    params: dict[str, Any] = _spec(_OPT_SCALAR_MAP, factory=dict)  # noqa: RUF009 (a field)
+    plan_ms: float = _spec(_check_float, 0.0)
+    weights: tuple[float, ...] = _spec(_vector_checker(None), ())
+    n_in_kernel: int | None = _spec(_optional(_check_count), None)
+    nearest_distance: float | None = _spec(_optional(_check_float), None)
+    coverage_radius: float | None = _spec(_optional(_check_float), None)
+    min_demo_duration_s: float | None = _spec(_optional(_check_float), None)
+    n_demos: int = _spec(_check_count, 0)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -1128,3 +1195,78 @@ class RejectCounter:
         """Rejections so far."""
         with self._lock:
             return sum(self._counts.values())
+
+
+# --------------------------------------------------------------------------------------------
+# Planner node status (added with the planner node, issue 9)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlannerStatus(Message):
+    """Reply of the planner's ``status`` queryable: what the planner node serves.
+
+    The per-task arrays (``tasks``, ``sources``, ``n_demos``, ``min_demo_duration_s``,
+    ``coverage_radius``) have one entry per task, in the same order.
+
+    Parameters
+    ----------
+    node : str
+        The planner node.
+    planner : str
+        Name of the planner serving every task.
+    params : dict of str to bool, int, float, str or None
+        Its parameters.
+    tasks : tuple of str
+        Tasks served.
+    sources : tuple of str
+        Where each task's model came from (``model:PATH``, ``sessions:DIR``,
+        ``generated:PROVIDER``, followed by how it was obtained).
+    n_demos : tuple of int
+        Demonstrations in each task's model.
+    min_demo_duration_s : tuple of floats
+        Shortest demonstration of each task (s).
+    coverage_radius : tuple of floats
+        Largest distance to the nearest training initial condition accepted per task
+        (0: not checked).
+    swaps : int
+        Successful planner swaps since the start.
+    plans_served, plans_refused : int
+        Plan requests answered with a plan, and with an error.
+    selecting : bool
+        A swap is being prepared (plans are meanwhile served by the current planner).
+    detail : str
+        The outcome of the last swap attempt, free text.
+    """
+
+    KIND: ClassVar[str] = "planner_status"
+    node: str = _spec(_check_name)
+    planner: str = _spec(_check_str)
+    params: dict[str, Any] = _spec(_OPT_SCALAR_MAP, factory=dict)  # noqa: RUF009 (a field)
+    tasks: tuple[str, ...] = _spec(_str_tuple_checker(_check_str), ())
+    sources: tuple[str, ...] = _spec(_str_tuple_checker(_check_str), ())
+    n_demos: tuple[int, ...] = _spec(_str_tuple_checker(_check_count), ())
+    min_demo_duration_s: tuple[float, ...] = _spec(_vector_checker(None), ())
+    coverage_radius: tuple[float, ...] = _spec(_vector_checker(None), ())
+    swaps: int = _spec(_check_count, 0)
+    plans_served: int = _spec(_check_count, 0)
+    plans_refused: int = _spec(_check_count, 0)
+    selecting: bool = _spec(_check_bool, False)
+    detail: str = _spec(_check_str, "")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._check_lengths("PlannerStatus")
+
+    @classmethod
+    def from_wire(cls, obj: dict[Any, Any], where: str = "") -> PlannerStatus:
+        msg = super().from_wire(obj, where)
+        msg._check_lengths(where or cls.__name__)
+        return msg
+
+    def _check_lengths(self, where: str) -> None:
+        n = len(self.tasks)
+        for name in ("sources", "n_demos", "min_demo_duration_s", "coverage_radius"):
+            got = len(getattr(self, name))
+            if got != n:
+                raise _err("bad_length", f"{where}.{name}", f"{got} entries for {n} tasks")
