@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from runtime.planning import Demonstration
+from runtime.planning.providers import DemoProvider
 from sim.scene import DEFAULT_SCENE, NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP, Scene, segment_distances
 from sim.surgeon import (
     LOOP_TURNS,
@@ -46,6 +47,7 @@ from sim.surgeon import (
 from sim.variability import Variability, recording_times
 
 __all__ = [
+    "DEMO_PROVIDER",
     "IC_HALF_RANGE",
     "IC_NOMINAL",
     "LOOPING_SINGLE_ARM",
@@ -401,3 +403,8 @@ def success_rate(task: str, demos: Sequence[Demonstration], scene: Scene = DEFAU
     if not demos:
         raise ValueError("success_rate: no demonstrations")
     return sum(demonstration_success(task, d, scene)["success"] for d in demos) / len(demos)
+
+
+DEMO_PROVIDER = DemoProvider(tasks=TASKS, generate=generate_demonstrations)
+"""The built-in tasks' generated demonstrations for the planner node (entry point
+``lfd.demos``, name ``sim``): ``generate(task, n_demos, seed)``."""

@@ -71,6 +71,7 @@ from __future__ import annotations
 import importlib
 import logging
 import os
+import queue
 import signal
 import sys
 import threading
@@ -578,6 +579,7 @@ class Node:
         self._loop_snapshots: dict[int, LoopStatsSnapshot] = {}
         self._token: zenoh.LivelinessToken | None = None
         self._heartbeat_thread: threading.Thread | None = None
+        self._servers: list[threading.Thread] = []
         self._started_ns = time.monotonic_ns()
 
     # ----------------------------------------------------------------- to override
@@ -677,6 +679,77 @@ class Node:
         self._zsubs.append(session.declare_subscriber(key_expr, on_sample))
         self._inboxes.append(inbox)
         return inbox
+
+    def serve(
+        self,
+        key: str,
+        request_type: type[Message] | None,
+        answer: Callable[[Any], Message],
+    ) -> None:
+        """Declare a queryable on ``key``, answered by ``answer`` on a thread of its own.
+
+        Each query's payload is decoded as ``request_type`` (``None``: the payload is ignored
+        and ``answer`` gets ``None``); ``answer(request)`` returns the reply message, sent as
+        the one reply on ``key``. Queries on one key are answered in arrival order; a slow
+        answer on one key does not delay the others. A payload that does not decode is
+        counted (``rejected.REASON[KEY]``) and answered with a Zenoh error reply carrying the
+        decode error's text; an exception in ``answer`` is logged, counted
+        (``errors[KEY]``) and answered the same way: the node goes on.
+        """
+        session = self._require_session()
+        pending: queue.SimpleQueue[zenoh.Query] = queue.SimpleQueue()
+        self._zsubs.append(session.declare_queryable(key, pending.put))
+        worker = threading.Thread(
+            target=self._serve_loop,
+            args=(key, request_type, answer, pending),
+            name=f"{self.name}-serve-{key.rsplit('/', 1)[-1]}",
+            daemon=True,
+        )
+        self._servers.append(worker)
+        worker.start()
+
+    def _serve_loop(
+        self,
+        key: str,
+        request_type: type[Message] | None,
+        answer: Callable[[Any], Message],
+        pending: queue.SimpleQueue[zenoh.Query],
+    ) -> None:
+        while not self.stopping.is_set():
+            try:
+                query = pending.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                self._answer_query(key, request_type, answer, query)
+            finally:
+                query.drop()
+
+    def _answer_query(
+        self,
+        key: str,
+        request_type: type[Message] | None,
+        answer: Callable[[Any], Message],
+        query: zenoh.Query,
+    ) -> None:
+        request = None
+        if request_type is not None:
+            payload = query.payload
+            try:
+                if payload is None:
+                    raise MessageError("missing_field", f"{key}: query without a payload")
+                request = decode(payload.to_bytes(), request_type)
+            except MessageError as exc:
+                self.rejects.record(key, exc)
+                query.reply_err(str(exc).encode())
+                return
+        try:
+            reply = answer(request)
+            query.reply(key, encode(reply))
+        except Exception as exc:  # never let one query kill the serving thread
+            self.count(f"errors[{key}]")
+            self.log.exception("answering a query on %s failed", key)
+            query.reply_err(f"internal error: {type(exc).__name__}: {exc}".encode())
 
     def count(self, name: str, n: int = 1) -> None:
         """Add ``n`` to the node's own counter ``name`` (published in Stats.counters)."""
@@ -795,6 +868,8 @@ class Node:
         code = 0
         if self._heartbeat_thread is not None:
             self._heartbeat_thread.join(timeout=5.0)
+        for worker in self._servers:
+            worker.join(timeout=5.0)
         for loop in self._loops:
             self._log_loop_stats(loop)
         try:

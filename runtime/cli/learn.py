@@ -80,6 +80,24 @@ def read_learn_config(path: Path) -> LearnConfig:
     return conf
 
 
+def model_metadata(demos: list[Any], tasks: list[str]) -> dict[str, Any]:
+    """What a saved model keeps of its training data, for the planner node.
+
+    ``tasks``, ``arms``, ``sessions`` (the recordings), ``initial_conditions`` (M, K) and
+    ``durations`` (M,) of the demonstrations (the node's coverage check and the 80 % timing
+    rule) and ``min_demo_duration_s``.
+    """
+    durations = [d.duration for d in demos]
+    return {
+        "tasks": tasks,
+        "arms": demos[0].metadata["arms"],
+        "sessions": [d.metadata["source"] for d in demos],
+        "initial_conditions": [d.initial_condition.tolist() for d in demos],
+        "durations": durations,
+        "min_demo_duration_s": min(durations),
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     """``lfd learn``: build demonstrations, fit the planner, save the model."""
     from runtime.planning import get_planner, parse_param
@@ -97,14 +115,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"lfd learn: {exc}", file=sys.stderr)
         return 2
     tasks = sorted({str(d.metadata.get("task")) for d in demos})
-    path = planner.save(
-        args.out,
-        metadata={
-            "tasks": tasks,
-            "arms": demos[0].metadata["arms"],
-            "sessions": [d.metadata["source"] for d in demos],
-        },
-    )
+    path = planner.save(args.out, metadata=model_metadata(demos, tasks))
     durations = [d.duration for d in demos]
     print(
         f"learned {args.planner} from {len(demos)} demonstration(s) of {', '.join(tasks)} "

@@ -28,7 +28,8 @@ launcher does when a node fails::
 
 Every section but ``[nodes]`` is optional. Node names are one key-expression chunk
 (``[A-Za-z0-9][A-Za-z0-9_-]*``, see :func:`runtime.bus.keys.check_node_name`). Parameters whose
-field is marked ``path = "file"|"dir"`` must name an existing file or folder; a relative
+field is marked ``path = "file"|"dir"`` must name an existing file or folder (each item of a
+list of paths); a relative
 path is resolved against the folder of the launch file (not the current directory) and the
 node receives the absolute path. Parameters marked
 ``planner = True`` must name a registered planner (``lfd planners``).
@@ -616,19 +617,28 @@ def _whole_config_check(
                 f"{', '.join(known) or 'none'} (see `lfd planners`)",
             )
     kind = meta.get("path")
-    if kind in ("file", "dir") and isinstance(value, str | Path) and str(value):
-        resolved = (context.base / Path(value).expanduser()).resolve()
-        exists = resolved.is_file() if kind == "file" else resolved.is_dir()
-        if not exists:
-            what = "file" if kind == "file" else "folder"
-            problem = "is not a " + what if resolved.exists() else "not found"
-            check.error(
-                key,
-                f"expected an existing {what}, {resolved} {problem} (relative paths are "
-                f"resolved against the launch file's folder {context.base})",
-            )
-        return str(resolved)
-    return value
+    if kind not in ("file", "dir"):
+        return value
+    if isinstance(value, list | tuple):  # a list of paths: each is checked and resolved
+        return [_checked_path(v, kind, f"{key}[{i}]", context, check) for i, v in enumerate(value)]
+    return _checked_path(value, kind, key, context, check)
+
+
+def _checked_path(value: Any, kind: str, key: str, context: _NodeContext, check: _Checker) -> Any:
+    """``value`` resolved against the launch file's folder, reported when it does not exist."""
+    if not isinstance(value, str | Path) or not str(value):
+        return value
+    resolved = (context.base / Path(value).expanduser()).resolve()
+    exists = resolved.is_file() if kind == "file" else resolved.is_dir()
+    if not exists:
+        what = "file" if kind == "file" else "folder"
+        problem = "is not a " + what if resolved.exists() else "not found"
+        check.error(
+            key,
+            f"expected an existing {what}, {resolved} {problem} (relative paths are "
+            f"resolved against the launch file's folder {context.base})",
+        )
+    return str(resolved)
 
 
 # -- helpers --------------------------------------------------------------------------------

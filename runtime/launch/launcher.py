@@ -6,7 +6,9 @@ What it does, in order:
    problem and exits 2 without creating anything.
 2. Writes into the output folder ``[system].output``: ``config.resolved.json``, one
    ``NODE.spec.json`` per node (the input of ``python -m runtime.bus.node_main --spec``), and
-   later ``NODE.log`` (everything the node printed), ``NODE.pid`` and ``summary.json``.
+   later ``NODE.log`` (everything the node printed), ``NODE.pid`` and ``summary.json``;
+   ``endpoint.json`` (``prefix``, ``connect``: where a client joins the running system) from
+   the moment the rendezvous is open until the launcher stops.
 3. Opens its own Zenoh session on a free loopback *rendezvous* port, added to every node's
    ``connect`` list (peer and router modes; in client mode the nodes and the launcher all
    connect to the configured routers instead), and watches the liveliness tokens
@@ -55,6 +57,8 @@ from typing import IO, TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from runtime.launch.config import LaunchConfig, NodeConfig
 
+ENDPOINT_FILE = "endpoint.json"
+"""Written into the output folder once the rendezvous is open, removed at the end."""
 EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_CONFIG = 2
@@ -250,6 +254,7 @@ class Launcher:
             )
             self.output.info(self.reason)
             return EXIT_START
+        self._write_json(self.out_dir / ENDPOINT_FILE, self.endpoint_info())
         for r in self.runs:
             self._write_json(r.spec_path, self._spec(r.config))
         code = self._start_all()
@@ -269,6 +274,7 @@ class Launcher:
             if r.reader is not None:
                 r.reader.join(timeout=2.0)
         self._close_session()
+        (self.out_dir / ENDPOINT_FILE).unlink(missing_ok=True)  # nothing listens there now
         summary = self.summary(code)
         if self.out_dir.is_dir():
             self._write_json(self.out_dir / "summary.json", summary)
@@ -276,6 +282,23 @@ class Launcher:
         return code
 
     # -- Zenoh -----------------------------------------------------------------------------
+    def endpoint_info(self) -> dict[str, Any]:
+        """What a client needs to join the running system (written to ``endpoint.json``).
+
+        ``connect``: the endpoints to connect to (the rendezvous, else the configured
+        routers), ``prefix``, ``mode`` of the nodes, and the launcher's ``pid``.
+        """
+        section = self.config.zenoh
+        connect = [self.rendezvous] if self.rendezvous else list(section.connect)
+        return {
+            "prefix": self.config.system.prefix,
+            "connect": connect,
+            "rendezvous": self.rendezvous,
+            "mode": section.mode,
+            "pid": os.getpid(),
+            "system": self.config.system.name,
+        }
+
     def _launcher_section(self) -> Any:
         """The launcher's own Zenoh section: the rendezvous peer (or a client of the routers)."""
         import msgspec
