@@ -58,6 +58,14 @@ and reason, logged with rate limiting, and dropped; the node never dies on it.
 Both have a blocking :meth:`Inbox.get` that returns ``None`` on timeout or when the node stops.
 :meth:`Node.subscribe_raw` gives undecoded :class:`RawSample` objects (for the recorder).
 
+Queryables
+----------
+:meth:`Node.serve` declares a queryable answered on a thread of its own: each query's payload
+is decoded and validated like a sample, the answer function returns the reply message; a
+payload that does not decode (counted as a rejection) and an answer that raises (counted as
+``errors[KEY]``) get a Zenoh error reply with the reason as UTF-8 text. The client side is
+:mod:`runtime.bus.query`.
+
 Logging
 -------
 :func:`configure_logging` sends every record to stderr as

@@ -1,4 +1,4 @@
 """The node kinds of ``runtime`` (thin messaging shells around pure cores): ``echo``, ``ticker``,
-``interpolator``, ``recorder``. May import every lower layer (planning, control, bus,
+``interpolator``, ``recorder``, ``planner``. May import every lower layer (planning, control, bus,
 recording); never launch or CLI. ``sim`` adds ``slave`` and ``master``.
 """

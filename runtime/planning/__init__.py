@@ -4,7 +4,9 @@ Pure numpy/scipy: imports nothing else of ``runtime`` (the lowest layer, beside
 :mod:`runtime.control`). Modules: :mod:`~runtime.planning.contract` (``Demonstration``,
 ``Trajectory``, ``Planner``, the entry-point registry), :mod:`~runtime.planning.conformance`,
 :mod:`~runtime.planning.metrics`, :mod:`~runtime.planning.evaluation`,
-:mod:`~runtime.planning.datasets`. The contract's public names are importable from here.
+:mod:`~runtime.planning.datasets`, :mod:`~runtime.planning.service` (the planner node's core:
+a model per task, coverage, live swaps), :mod:`~runtime.planning.providers` (generated
+demonstrations through ``lfd.demos``). The contract's public names are importable from here.
 """
 
 from runtime.planning.contract import (

@@ -361,16 +361,23 @@ class PlannerService:
         tasks = sorted(set(self._demos) | set(current.models if current else ()) | set(loaded))
         models: dict[str, TaskModel] = {}
         for task in tasks:
-            models[task] = loaded.get(task) or self._model_for(task, planner, effective, current)
+            models[task] = loaded.get(task) or self._model_for(task, probe, effective, current)
         if not models:
             raise SelectError("no task to serve: no demonstrations and no model given")
         return Served(planner=planner, params=effective, models=models)
 
     def _model_for(
-        self, task: str, planner: str, params: dict[str, Any], current: Served | None
+        self, task: str, probe: Planner, params: dict[str, Any], current: Served | None
     ) -> TaskModel:
+        """The current model of ``task`` if it is already ``probe``'s planner with ``params``,
+        else a new one fitted on the stored demonstrations."""
+        planner = probe.name
         old = current.models.get(task) if current else None
-        if old is not None and old.planner.name == planner and old.planner.get_params() == params:
+        if (
+            old is not None
+            and type(old.planner) is type(probe)
+            and old.planner.get_params() == params
+        ):
             return old
         if task not in self._demos:
             origin = old.source if old else "nowhere"
@@ -380,7 +387,7 @@ class PlannerService:
             )
         demos, source = self._demos[task]
         try:
-            fitted = get_planner(planner, **params).fit(demos)
+            fitted = type(probe)(**params).fit(demos)  # the class found once, by _prepare
         except (PlanningError, ValueError) as exc:
             raise SelectError(f"task {task!r}: fitting {planner} failed: {exc}") from None
         ics = np.stack([d.initial_condition for d in demos])

@@ -24,8 +24,10 @@ from typing import Any, ClassVar, Literal
 
 import msgspec
 import pytest
+import zenoh
 
 from runtime.bus.node import Node
+from runtime.bus.zenoh_config import ZenohSection
 
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
@@ -362,9 +364,19 @@ def test_sigint_to_the_launcher_leaves_no_process(
     assert text.index("b is alive") < text.index("started c")
     pids = node_pids(tmp_path, ["a", "b", "c"])
     assert all(is_running(p) for p in pids.values())
+    # While it runs, endpoint.json says where a client joins; a session connecting there sees
+    # every node.
+    endpoint = json.loads((tmp_path / "out" / "endpoint.json").read_text())
+    assert endpoint["prefix"] == "test/sys" and endpoint["pid"] == launcher.proc.pid
+    with zenoh.open(ZenohSection(connect=endpoint["connect"]).to_zenoh_config()) as session:
+        replies = session.liveliness().get("test/sys/alive/*", timeout=5.0)
+        alive = sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok)
+    assert alive == ["a", "b", "c"]
     launcher.signal(signal.SIGINT)
     assert launcher.wait() == 0, launcher.text
     assert "stopped by SIGINT" in launcher.text
+    assert not (tmp_path / "out" / "endpoint.json").exists()  # nothing listens there now
+    assert summary(tmp_path)["rendezvous"] == endpoint["connect"][0]
     assert not [p for p in pids.values() if is_running(p)]
     assert processes_mentioning(str(tmp_path / "out")) == []
     assert "[a]" not in launcher.text  # --quiet: node output only in the log files

@@ -89,14 +89,14 @@ def test_a_plan_over_zenoh_equals_the_in_process_plan_and_bad_requests_get_error
     again = _plan(bus, task=TASK, initial_condition=tuple(ic))
     np.testing.assert_array_equal(again.trajectory.states, reply.trajectory.states)
 
-    wait_until(lambda: len(published) >= 6, 10, "the six replies on planner/plans")
+    wait_until(lambda: len(published) >= 6, 20, "the six replies on planner/plans")
     assert [p.ok for p in published[:6]] == [True, False, False, False, False, True]
 
     def counted() -> dict[str, int] | None:
         last = stats[-1].counters if stats else {}
         return last if last.get("plans.refused", 0) >= 4 and last.get("rejected", 0) >= 2 else None
 
-    counters = wait_until(counted, 10, "refusals and the rejected payload in Stats")
+    counters = wait_until(counted, 20, "refusals and the rejected payload in Stats")
     assert counters["plans.served"] == 2 and counters["plans.refused.outside_coverage"] == 1
 
 

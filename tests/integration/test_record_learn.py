@@ -8,12 +8,16 @@ planner on them; the model plans from a new initial condition.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
-from node_procs import run_lfd
+from node_procs import Bus, NodeProcess, run_lfd
 
+from runtime.bus.keys import Keys
+from runtime.bus.messages import Ack, PlannerSelect, PlannerStatus, PlanReply, PlanRequest
+from runtime.bus.query import query
 from runtime.planning import Planner
 
 
@@ -54,7 +58,11 @@ def test_learn_from_the_recordings_and_plan(recorded: Path, tmp_path: Path) -> N
     assert proc.returncode == 0, proc.stderr
     assert "learned dtw_lwr from 2 demonstration(s) of touch_and_return" in proc.stdout
     planner = Planner.load(model)
-    assert planner.model_metadata["tasks"] == ["touch_and_return"]
+    meta = planner.model_metadata
+    assert meta["tasks"] == ["touch_and_return"]
+    # what the planner node needs: the coverage and the shortest demonstration
+    np.testing.assert_allclose(meta["initial_conditions"], planner.initial_conditions_)
+    assert meta["min_demo_duration_s"] == pytest.approx(min(planner.durations_))
     ics = np.asarray(planner.initial_conditions_)
     traj = planner.plan(ics.mean(axis=0))  # between the two recorded conditions
     assert traj.states.shape == (200, 3) and np.isfinite(traj.states).all()
@@ -67,3 +75,24 @@ def test_learn_on_a_folder_without_recordings_is_a_clear_error(tmp_path: Path) -
     assert proc.returncode == 2
     assert "no completed demonstration recordings" in proc.stderr
     assert not (tmp_path / "m.npz").exists()
+
+
+def test_the_planner_node_serves_a_learned_model_and_refits_from_its_recordings(
+    recorded: Path, tmp_path: Path, bus: Bus, start: Callable[..., NodeProcess]
+) -> None:
+    model = tmp_path / "touch.npz"
+    assert run_lfd("learn", str(recorded), "--out", str(model), timeout=60).returncode == 0
+    start("planner", "planner", {"source": "models", "models": [str(model)]})
+    keys = Keys(bus.prefix)
+    status = query(bus.session, keys.planner_status(), None, PlannerStatus, 20)
+    assert status.tasks == ("touch_and_return",) and status.sources == (f"model:{model}",)
+    loaded = Planner.load(model)
+    ic = np.asarray(loaded.initial_conditions_).mean(axis=0)
+    request = PlanRequest(request_id="m", task="touch_and_return", initial_condition=tuple(ic))
+    reply = query(bus.session, keys.planner_plan(), request, PlanReply, 20)
+    assert reply.ok, reply.error
+    np.testing.assert_array_equal(reply.trajectory.states, loaded.plan(ic).states)
+    # nearest is refitted on the recordings the model names in its metadata
+    select = PlannerSelect(request_id="s", planner="nearest")
+    assert query(bus.session, keys.planner_select(), select, Ack, 20).ok
+    assert query(bus.session, keys.planner_plan(), request, PlanReply, 20).planner == "nearest"

@@ -28,6 +28,7 @@ class PlanTestParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     planner: Annotated[str, Meta(extra={"planner": True})] = ""
     model: Annotated[str, Meta(extra={"path": "file"})] = ""
     data_dir: Annotated[str, Meta(extra={"path": "dir"})] = ""
+    models: tuple[Annotated[str, Meta(extra={"path": "file"})], ...] = ()
     gain: Annotated[float, Meta(ge=0.0, le=10.0)] = 1.0
     samples: int = 10
 
@@ -261,6 +262,12 @@ def test_missing_file_and_folder_resolved_against_the_config_folder(
     ok = load_config(path).node("ok").params
     assert ok.model == str((conf_dir / "models" / "m.npz").resolve())  # absolute for the node
     assert ok.data_dir == str((conf_dir / "models").resolve())
+
+    # each item of a list of paths is checked and resolved
+    path.write_text(f'[nodes.ok]\nkind = "{PLAN_KIND}"\nmodels = ["models/m.npz", "nope.npz"]\n')
+    assert "not found" in only(errors_of(path), "nodes.ok.models[1]")
+    path.write_text(f'[nodes.ok]\nkind = "{PLAN_KIND}"\nmodels = ["models/m.npz"]\n')
+    assert load_config(path).node("ok").params.models == (str(conf_dir / "models" / "m.npz"),)
 
 
 def test_toml_syntax_error_has_line_and_column(tmp_path: Path) -> None:
