@@ -413,6 +413,10 @@ class SlaveState:
         Joint targets applied in this step (the last accepted setpoints, or the hold).
     target_tips : ndarray of shape (2, 3)
         Tip positions of ``target_joints``.
+    orientations : ndarray of shape (2, 4)
+        Measured orientation of each tip frame, quaternion (x, y, z, w) in the world frame,
+        read from the tip link: R = R_port Rz(ψ) Ry(θ); its x axis points along the shaft from
+        the port to the tip, its z axis is the port frame's z after the yaw and the pitch.
     min_distance : float
         Surface distance between the instruments (m); with the 'pybullet' method it saturates
         at the query distance.
@@ -429,6 +433,7 @@ class SlaveState:
     target_tips: np.ndarray
     min_distance: float
     faults: tuple[Fault, ...] = ()
+    orientations: np.ndarray = field(default_factory=lambda: np.tile([0.0, 0.0, 0.0, 1.0], (2, 1)))
 
     def tip(self, arm: str) -> np.ndarray:
         """Measured tip of ``arm``, shape (3,)."""
@@ -691,8 +696,10 @@ class SlaveSim:
         self._pending: list[Fault] = []
         self._in_collision = False
         self._step = 0
-        tips_m, joints, velocities = self._read()
-        self._state = self._make_state(tips_m, joints, velocities, self._distance(tips_m), ())
+        tips_m, joints, velocities, quats = self._read()
+        self._state = self._make_state(
+            tips_m, joints, velocities, self._distance(tips_m), (), orientations=quats
+        )
         return self._state
 
     # ---------------------------------------------------------------- commands
@@ -806,7 +813,7 @@ class SlaveSim:
         target_tip = self._target_tip.copy()
         pb.stepSimulation(physicsClientId=cid)
         self._step += 1
-        tips, joints, velocities = self._read()
+        tips, joints, velocities, quats = self._read()
         distance = self._distance(tips)
         faults, self._pending = self._pending, []
         if distance < self.clearance:
@@ -824,22 +831,32 @@ class SlaveSim:
         else:
             self._in_collision = False
         self._state = self._make_state(
-            tips, joints, velocities, distance, tuple(faults), target_q, target_tip
+            tips,
+            joints,
+            velocities,
+            distance,
+            tuple(faults),
+            target_q,
+            target_tip,
+            orientations=quats,
         )
         return self._state
 
-    def _read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Measured tips (2, 3), joints (2, 3), joint velocities (2, 3), tip quaternions (2, 4)."""
         cid = self._client
         tips = np.empty((2, 3))
         joints = np.empty((2, 3))
         velocities = np.empty((2, 3))
+        quats = np.empty((2, 4))
         for i, body in enumerate(self._bodies):
             states = pb.getJointStates(body, _JOINTS, physicsClientId=cid)
             joints[i] = [s[0] for s in states]
             velocities[i] = [s[1] for s in states]
             link = pb.getLinkState(body, TIP_LINK, computeForwardKinematics=1, physicsClientId=cid)
             tips[i] = link[4]
-        return tips, joints, velocities
+            quats[i] = link[5]  # worldLinkFrameOrientation (x, y, z, w)
+        return tips, joints, velocities, quats
 
     def _make_state(
         self,
@@ -850,6 +867,8 @@ class SlaveSim:
         faults: tuple[Fault, ...],
         target_q: np.ndarray | None = None,
         target_tip: np.ndarray | None = None,
+        *,
+        orientations: np.ndarray,
     ) -> SlaveState:
         return SlaveState(
             step=self._step,
@@ -861,6 +880,7 @@ class SlaveSim:
             target_tips=_frozen(self._target_tip.copy() if target_tip is None else target_tip),
             min_distance=float(distance),
             faults=faults,
+            orientations=_frozen(orientations),
         )
 
     # ---------------------------------------------------------------- distance

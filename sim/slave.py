@@ -35,7 +35,10 @@ It resumes only on an explicit reset: a :class:`~runtime.bus.messages.SessionEve
 executive, a test). The reset drops setpoints received before it, disarms the watchdog until
 the next setpoint, and returns to ``ENABLED``; the arms keep holding until a new setpoint comes.
 
-Orientation is not modelled: ``SlaveState.orientation`` is the identity quaternion.
+``SlaveState.orientation`` is the measured orientation of the tool (the tip link's frame in
+the world, from the joint angles): its x axis points along the shaft from the port to the
+tip, its z axis is the port frame's z (about up) after the yaw and the pitch; the roll about
+the shaft is not modelled (always 0).
 """
 
 from __future__ import annotations
@@ -368,6 +371,7 @@ class SlaveNode(Node):
                 SlaveState(
                     arm=arm,
                     position=tuple(state.tips[i].tolist()),
+                    orientation=tuple(state.orientations[i].tolist()),
                     joint_positions=tuple(state.joints[i].tolist()),
                     joint_velocities=tuple(state.joint_velocities[i].tolist()),
                     setpoint_position=setpoint,

@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 import msgpack
 import numpy as np
+import pybullet as pb
 import pytest
 import zenoh
 from node_procs import Bus, NodeProcess, wait_until
@@ -25,7 +26,7 @@ from runtime.bus.messages import (
     Stats,
     encode,
 )
-from sim.scene import NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP
+from sim.scene import DEFAULT_SCENE, NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -85,6 +86,10 @@ def test_measured_tips_follow_a_1khz_setpoint_stream(
     wait_until(lambda: states["right"] and states["left"], 10, "first measured states")
     first = states["right"][0]
     assert _near(first.position, RIGHT) and first.operating_state == "ENABLED"
+    # The measured orientation is the tool's: its x axis runs along the shaft, port to tip.
+    x_axis = np.array(pb.getMatrixFromQuaternion(first.orientation)).reshape(3, 3)[:, 0]
+    shaft = RIGHT - np.asarray(DEFAULT_SCENE.port("right"))
+    np.testing.assert_allclose(x_axis, shaft / np.linalg.norm(shaft), atol=1e-6)
 
     streamer = Streamer(bus, circle).start()
     wait_until(lambda: len(streamer.sent) > 3000, 15, "1.5 s of setpoints sent")

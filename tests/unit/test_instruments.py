@@ -184,6 +184,29 @@ def test_pybullet_tip_matches_fk_after_convergence(sim: SlaveSim) -> None:
         np.testing.assert_allclose(state.tips[i], targets[arm], atol=1e-6)
 
 
+def test_measured_orientation_is_the_tool_frame_of_the_joint_angles(sim: SlaveSim) -> None:
+    targets = {"right": NOMINAL_RIGHT_TIP + np.array([0.0, 0.02, -0.01]), "left": NOMINAL_LEFT_TIP}
+    for arm, tip in targets.items():
+        assert sim.command(arm, tip) is None
+    state = step_until(sim, lambda s: np.abs(s.joint_velocities).max() < 1e-9 and s.step > 5)
+    assert state.orientations.shape == (2, 4)
+    for i, arm in enumerate(ARMS):
+        kin = sim.kinematics[arm]
+        q = state.orientations[i]
+        assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-6)
+        rot = np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
+        shaft = state.tips[i] - kin.port
+        np.testing.assert_allclose(rot[:, 0], shaft / np.linalg.norm(shaft), atol=1e-6)
+        yaw, pitch, _ = state.joints[i]
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        c, s_ = math.cos(pitch), math.sin(pitch)
+        ry = np.array([[c, 0.0, s_], [0.0, 1.0, 0.0], [-s_, 0.0, c]])
+        np.testing.assert_allclose(rot, kin.rotation @ rz @ ry, atol=1e-6)  # no roll
+    with pytest.raises(ValueError):
+        state.orientations[0, 0] = 1.0
+
+
 def test_reset_teleports_to_the_ik_solution(sim: SlaveSim) -> None:
     right, left = (
         NOMINAL_RIGHT_TIP + np.array([0.0, 0.02, 0.0]),
