@@ -80,7 +80,23 @@ def endpoint_of(args: argparse.Namespace) -> tuple[list[str], str]:
     connect = info.get("connect") if isinstance(info, dict) else None
     if not isinstance(connect, list) or not connect:
         raise ValueError(f"{path}: no 'connect' endpoints in it")
+    pid = info.get("pid")
+    if isinstance(pid, int) and not _running(pid):
+        raise ValueError(f"{path}: the launch that wrote it (pid {pid}) is no longer running")
     return [str(e) for e in connect], args.prefix or str(info.get("prefix") or "lfd")
+
+
+def _running(pid: int) -> bool:
+    """A process with this pid exists (on this machine)."""
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def run(args: argparse.Namespace) -> int:
