@@ -20,6 +20,7 @@ key                                       message             publisher -> subsc
 ``lfd/fault/{node}``                      FaultEvent          any node, when it happens
 ``lfd/heartbeat/{node}``                  Heartbeat           every node, 1 Hz
 ``lfd/alive/{node}``                      (liveliness token)  every node
+``lfd/replay/{node}``                     ReplayControl       any client -> replay node
 ========================================  ==================  ==============================
 
 ``arm`` is ``"right"`` or ``"left"``; node names match ``[A-Za-z0-9][A-Za-z0-9_-]*`` and
@@ -41,6 +42,7 @@ from runtime.bus.messages import (
     PlannerSelect,
     PlanReply,
     PlanRequest,
+    ReplayControl,
     SessionEvent,
     Setpoint,
     SlaveState,
@@ -173,6 +175,10 @@ class Keys:
         """Liveliness token of ``node`` (no payload)."""
         return f"{self._p}alive/{check_node_name(node)}"
 
+    def replay_control(self, node: str) -> str:
+        """Commands to the replay node ``node`` (:class:`ReplayControl`)."""
+        return f"{self._p}replay/{check_node_name(node)}"
+
     # -- wildcards ----------------------------------------------------------------------------
 
     def all(self) -> str:
@@ -268,6 +274,7 @@ _PER_NODE_TYPES: dict[str, type[Message]] = {
     "stats": Stats,
     "fault": FaultEvent,
     "heartbeat": Heartbeat,
+    "replay": ReplayControl,
 }
 _REPLY_TYPES: dict[str, type[Message]] = {
     "planner/plan": PlanReply,

@@ -1128,3 +1128,29 @@ class RejectCounter:
         """Rejections so far."""
         with self._lock:
             return sum(self._counts.values())
+
+
+# ============================================================================================
+# Replay control (added by the replay branch; the msgspec conversion converts it at merge)
+# ============================================================================================
+
+REPLAY_COMMANDS = ("pause", "resume", "toggle", "step", "stop")
+"""Commands of :class:`ReplayControl` (a closed set)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReplayControl(Message):
+    """A command to a replay node, put on ``{prefix}/replay/{node}``.
+
+    Parameters
+    ----------
+    command : {"pause", "resume", "toggle", "step", "stop"}
+        ``step`` releases the next recorded message(s) and leaves the replay paused;
+        ``stop`` ends the replay.
+    count : int
+        Messages released by ``step`` (>= 1); ignored by the other commands.
+    """
+
+    KIND: ClassVar[str] = "replay_control"
+    command: str = _spec(_choice_checker(REPLAY_COMMANDS))
+    count: int = _spec(_int_checker(1), 1)

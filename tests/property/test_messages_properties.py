@@ -12,6 +12,7 @@ from runtime.bus.messages import (
     ARMS,
     FAULT_CODES,
     OPERATING_STATES,
+    REPLAY_COMMANDS,
     SESSION_EVENTS,
     SEVERITIES,
     Ack,
@@ -24,6 +25,7 @@ from runtime.bus.messages import (
     PlannerSelect,
     PlanReply,
     PlanRequest,
+    ReplayControl,
     SessionEvent,
     Setpoint,
     SlaveState,
@@ -175,6 +177,12 @@ STRATEGIES: dict[type[Message], st.SearchStrategy[Message]] = {
         OperatingState, node=NAME, state=STATE, is_busy=st.booleans(), detail=TEXT, **COMMON
     ),
     Heartbeat: st.builds(Heartbeat, node=NAME, uptime_s=FLOAT, state=STATE, **COMMON),
+    ReplayControl: st.builds(
+        ReplayControl,
+        command=st.sampled_from(REPLAY_COMMANDS),
+        count=st.integers(1, 2**63 - 1),
+        **COMMON,
+    ),
 }
 
 ANY_MESSAGE = st.one_of(*STRATEGIES.values())

@@ -27,6 +27,7 @@ from runtime.bus.messages import (
     PlanReply,
     PlanRequest,
     RejectCounter,
+    ReplayControl,
     SessionEvent,
     Setpoint,
     SlaveState,
@@ -97,6 +98,7 @@ EXAMPLES: list[Message] = [
     Stats(seq=10, stamp_ns=100, node="interp", rate_hz=1000.0, ticks=5, counters={"rx": 3}),
     FaultEvent(seq=11, stamp_ns=110, node="slave", code="collision", arm="left", detail="x"),
     OperatingState(seq=12, stamp_ns=120, node="slave", state="FAULT", detail="collision"),
+    ReplayControl(seq=14, stamp_ns=140, command="step", count=3),
     Heartbeat(seq=13, stamp_ns=130, node="planner", uptime_s=12.5, state="ENABLED"),
 ]
 
@@ -526,6 +528,7 @@ def test_protocol_doc_lists_every_key() -> None:
         k.fault("NODE"),
         k.heartbeat("NODE"),
         k.alive("NODE"),
+        k.replay_control("NODE"),
     ]
     for key in builders:
         pattern = key.replace("PREFIX", "{prefix}").replace("NODE", "{node}")
