@@ -611,6 +611,10 @@ class Pub(Generic[M]):
             self._pub.put(payload)
             self.sent += 1
 
+    def matched(self) -> bool:
+        """Whether a subscriber matching this key exists somewhere on the network."""
+        return bool(self._pub.matching_status)
+
     def undeclare(self) -> None:
         """Undeclare the Zenoh publisher."""
         self._pub.undeclare()

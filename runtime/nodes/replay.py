@@ -14,6 +14,10 @@ control *block* (nothing dropped) and batching; at any other rate each message i
 once (``express``) at its recorded time divided by the rate, congestion control *drop* as
 the live control streams.
 
+Before the first message the node waits (``wait_subscribers_s``, 2 s) until some replayed
+key has a subscriber (Zenoh's matching status), so that nothing is sent into the void while
+the receivers are still connecting.
+
 Ease-in (safe into a live system)
 ---------------------------------
 When the replayed keys drive a slave (``master/{arm}/measured_cp`` poses or
@@ -124,6 +128,10 @@ class ReplayParams:
     )
     measured_timeout_s: float = field(
         default=2.0, metadata={"min": 0.0, "help": "wait this long for a measured state (s)"}
+    )
+    wait_subscribers_s: float = field(
+        default=2.0,
+        metadata={"min": 0.0, "help": "wait this long for a subscriber before the first message"},
     )
 
     def __post_init__(self) -> None:
@@ -280,6 +288,7 @@ class ReplayNode(Node):
     def run(self) -> None:
         """Publish until the end of the timeline (or forever with ``loop``), then linger."""
         player = self.player
+        self._wait_subscribers(self.params.wait_subscribers_s)
         while not self.stopping.is_set():
             now = time.monotonic_ns()
             for cmd in self._commands():
@@ -300,9 +309,21 @@ class ReplayNode(Node):
                 break
             self._sleep(player.wait_s(time.monotonic_ns()))
 
+    def _wait_subscribers(self, timeout_s: float) -> None:
+        """Wait until some replayed key has a subscriber (Zenoh's matching status), so that
+        the first messages are not sent before the receivers are connected."""
+        deadline = time.monotonic() + timeout_s
+        pubs = list(self.raw_pubs.values())
+        while not self.stopping.is_set() and time.monotonic() < deadline:
+            if any(pub.matched() for pub in pubs):
+                return
+            self.stopping.wait(0.01)
+        if pubs and timeout_s > 0 and not self.stopping.is_set():
+            self.log.warning("no subscriber of the replayed keys after %.1f s", timeout_s)
+
     def _sleep(self, wait_s: float | None) -> None:
-        if wait_s is None:
-            self.control.get(timeout=0.02)  # woken by a bus command; local ones are polled
+        if wait_s is None:  # paused or at a gate: poll for commands
+            self.stopping.wait(0.01)
             return
         if wait_s > 0.002:
             time.sleep(min(wait_s - 0.001, 0.02))
