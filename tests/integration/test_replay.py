@@ -210,7 +210,7 @@ def test_pause_step_and_resume_from_the_control_key(bus: Bus, session: Path) -> 
         wait_until(lambda: len(seen.payloads()) >= 4, 5, "one more")
         t_resume = time.monotonic()
         control.put(encode(ReplayControl(command="resume")))
-        code, out, err = finish(proc)
+        code, _, err = finish(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
