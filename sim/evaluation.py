@@ -82,21 +82,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def parse_params(items: list[str], planners: list[str]) -> dict[str, dict[str, Any]]:
     """``["dtw_lwr.d=0.05", ...]`` -> ``{"dtw_lwr": {"d": 0.05}}``; values parsed as JSON."""
-    from runtime.planning import parse_param
+    from runtime.planning import parse_planner_params
 
-    params: dict[str, dict[str, Any]] = {name: {} for name in planners}
-    for item in items:
-        try:
-            key, value = parse_param(item)
-        except ValueError:
-            raise SystemExit(f"lfd eval: --param {item!r}: expected PLANNER.KEY=VALUE") from None
-        name, dot, param = key.partition(".")
-        if not dot or not param:
-            raise SystemExit(f"lfd eval: --param {item!r}: expected PLANNER.KEY=VALUE")
-        if name not in params:
-            raise SystemExit(f"lfd eval: --param {item!r}: planner {name!r} is not evaluated")
-        params[name][param] = value
-    return params
+    try:
+        return parse_planner_params(items, planners)
+    except ValueError as exc:
+        raise SystemExit(f"lfd eval: {exc}") from None
 
 
 def task_success_fn(task: str):

@@ -565,6 +565,30 @@ def parse_param(item: str) -> tuple[str, Any]:
         return key, raw
 
 
+def parse_planner_params(items: list[str], planners: list[str]) -> dict[str, dict[str, Any]]:
+    """``["dtw_lwr.d=0.05", ...]`` -> ``{"dtw_lwr": {"d": 0.05}, ...}`` for each of
+    ``planners``; values parsed as JSON (:func:`parse_param`).
+
+    Raises
+    ------
+    ValueError
+        Naming the item: not ``PLANNER.KEY=VALUE``, or a planner not in ``planners``.
+    """
+    params: dict[str, dict[str, Any]] = {name: {} for name in planners}
+    for item in items:
+        try:
+            key, value = parse_param(item)
+        except ValueError:
+            raise ValueError(f"--param {item!r}: expected PLANNER.KEY=VALUE") from None
+        name, dot, param = key.partition(".")
+        if not dot or not param:
+            raise ValueError(f"--param {item!r}: expected PLANNER.KEY=VALUE")
+        if name not in params:
+            raise ValueError(f"--param {item!r}: planner {name!r} is not one of {planners}")
+        params[name][param] = value
+    return params
+
+
 def describe_planners() -> list[dict[str, Any]]:
     """One entry per registered planner: name, class path, parameters and first doc line."""
     rows = []
