@@ -146,7 +146,13 @@ def _progress(node: Any, show: bool) -> Iterator[None]:
     if not show:
         yield
         return
+    import logging
+
     done = threading.Event()
+    clear = _ClearLine()
+    handlers = [h for h in logging.getLogger().handlers if getattr(h, "_lfd_node_handler", 0)]
+    for handler in handlers:
+        handler.addFilter(clear)
 
     def draw() -> None:
         while not done.wait(0.1):
@@ -162,7 +168,17 @@ def _progress(node: Any, show: bool) -> Iterator[None]:
     finally:
         done.set()
         thread.join(timeout=1.0)
+        for handler in handlers:
+            handler.removeFilter(clear)
         sys.stderr.write("\n")
+
+
+class _ClearLine:
+    """A logging filter that clears the progress line before a record is written under it."""
+
+    def filter(self, record: object) -> bool:
+        sys.stderr.write("\r\x1b[K")
+        return True
 
 
 def progress_line(prog: Any, width: int = 30) -> str:

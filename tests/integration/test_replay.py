@@ -251,3 +251,49 @@ def test_unreadable_input_is_a_clear_error(tmp_path: Path) -> None:
         assert code == 2 and "nope.mcap: no such file or folder" in err
     finally:
         bus.close()
+
+
+def test_keyboard_steps_and_stops_with_a_progress_line(bus: Bus, session: Path) -> None:
+    """stdin and stderr on a terminal (a pty): ``s`` steps one message, ``q`` stops."""
+    import os
+    import pty
+
+    seen = Observer(bus)
+    master_fd, slave_fd = pty.openpty()
+    cmd = [sys.executable, "-m", "runtime.cli.main", "replay", str(session), "--paused"]
+    cmd += ["--prefix", bus.prefix, "--connect", bus.endpoint]
+    proc = subprocess.Popen(cmd, stdin=slave_fd, stdout=subprocess.PIPE, stderr=slave_fd, text=True)
+    os.close(slave_fd)
+    screen: list[bytes] = []
+
+    def read_screen() -> None:
+        while True:
+            try:
+                data = os.read(master_fd, 4096)
+            except OSError:
+                return
+            if not data:
+                return
+            screen.append(data)
+
+    reader = threading.Thread(target=read_screen, daemon=True)
+    reader.start()
+    try:
+        wait_until(lambda: b"paused" in b"".join(screen), 30, "the progress line, paused")
+        expected = recorded(session, bus.prefix)
+        for n in (1, 2):
+            os.write(master_fd, b"s")
+            wait_until(lambda n=n: len(seen.payloads()) >= n, 5, f"step {n}")
+        wait_until(lambda: b"2/300 msgs" in b"".join(screen), 5, "the progress after 2 steps")
+        os.write(master_fd, b"q")
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=5)
+        os.close(master_fd)
+    assert proc.returncode == 0
+    assert seen.keyed() == expected[:2]
+    assert "replayed 2/300 message(s)" in out
+    text = b"".join(screen).decode(errors="replace")
+    assert "space pause/resume" in text and "\x1b[K" in text  # log lines clear the bar
