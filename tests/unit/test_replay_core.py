@@ -141,13 +141,15 @@ def test_other_schema_version_and_prefix_are_warned_about(tmp_path: Path) -> Non
     write_session(tmp_path / "b.mcap", n=3, prefix="other")
     path = tmp_path / "c.mcap"
     future = msgpack.packb({"v": 2, "kind": "master_pose", "seq": 0, "stamp_ns": 1})
-    with SessionWriter(path, make_session_metadata(prefix="lfd")) as w:
+    meta = make_session_metadata(prefix="lfd", extra={"format": "lfd.session/2"})
+    with SessionWriter(path, meta) as w:
         w.write("lfd/master/right/measured_cp", future, T0)
         w.write("lfd/master/right/measured_cp", b"\xc1 not msgpack", T0 + MS)
     tl = load_timeline([tmp_path], prefix="lfd")
     text = "\n".join(tl.warnings)
     assert "b.mcap: recorded under prefix 'other'" in text
     assert "c.mcap: 1 payload(s) on lfd/master/right/measured_cp with another schema" in text
+    assert "c.mcap: format 'lfd.session/2', this build reads 'lfd.session/1'" in text
     assert tl.messages[-1].payload == b"\xc1 not msgpack"  # published as recorded
     assert all(m.out_key.startswith("lfd/") for m in tl.messages)  # --prefix moves b.mcap
 
