@@ -9,11 +9,11 @@ Publishing
 ----------
 Every recorded payload goes out as recorded (the same bytes, its own ``seq`` and
 ``stamp_ns``) on its key under this node's prefix (``{prefix}/{rest}``, see the timeline's
-remapping). ``rate = 0`` publishes as fast as the receivers take them: Zenoh's congestion
-control *block* (nothing dropped) and batching; at any other rate each message is sent at
-once (``express``) at its recorded time divided by the rate, with congestion control *drop*
-for the control streams (:data:`STREAMS`, as live) and *block* for the rest (session events
-and faults are never dropped).
+remapping), reliably and with Zenoh's congestion control *block*: a replay never drops a
+recorded message (a congested link delays it instead; the live master drops a late pose,
+the replay has nothing fresher to send). ``rate = 0`` publishes as fast as the receivers
+take them, batched; at any other rate each message is sent at once (``express``) at its
+recorded time divided by the rate.
 
 Before the first message the node waits (``wait_subscribers_s``, 2 s) until some replayed
 key has a subscriber (Zenoh's matching status), so that nothing is sent into the void while
@@ -75,10 +75,6 @@ from runtime.recording.timeline import Segment, Timeline, load_timeline, parse_r
 
 __all__ = ["DriveTarget", "ReplayNode", "ReplayParams", "drive_targets"]
 
-STREAMS = (MasterPose, Setpoint, SlaveState)
-"""Message types of the control streams: sent with congestion control *drop* at a rate > 0,
-as live (a late sample is worth less than a fresh one); everything else (events, faults,
-trajectories, statistics) is sent with *block*: never dropped."""
 LINGER_S = 0.3
 """After the last message the session stays open this long, so that the tail is delivered."""
 
@@ -233,10 +229,7 @@ class ReplayNode(Node):
         fast = p.rate == 0.0
         self.raw_pubs: dict[str, Pub[Any]] = {}
         for key in dict.fromkeys(m.out_key for m in self.timeline.messages):
-            stream = self.keys.message_type(key) in STREAMS
-            self.raw_pubs[key] = self.publisher(
-                key, None, express=not fast, congestion="drop" if stream and not fast else "block"
-            )
+            self.raw_pubs[key] = self.publisher(key, None, express=not fast, congestion="block")
         self.ease_pubs: dict[str, Pub[Any]] = {}
         for target in (t for ts in self.targets.values() for t in ts):
             if target.key not in self.ease_pubs:
