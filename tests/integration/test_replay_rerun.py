@@ -1,0 +1,241 @@
+"""Deterministic re-run and ease-in: a recorded teleoperation session's master poses, replayed by
+the ``replay`` node, drive the Ruckig interpolator and the PyBullet slave again (real
+processes on loopback, as ``configs/replay.toml`` launches them).
+
+One demonstration of ``looping_single_arm`` (its script twice as fast as written) is
+recorded first with ``lfd record`` (master emulator, interpolator, slave, recorder). The
+re-run's slave starts away from the recorded start (its right tip 3 cm off), so the replay
+must ease in before the recorded timing.
+
+Re-run tolerance: the re-run's measured right tip, aligned on the replayed poses (the same
+bytes arrive in both runs; the offset is the median of their reception times minus their
+recorded log times), against the recorded measured right tip at the same instants: median
+error at most RERUN_P50_TOLERANCE (0.25 mm) over the whole replay, 90th percentile at most
+RERUN_P90_TOLERANCE (2 mm) over the states that are not within 100 ms after a stall of either
+run. Not zero because the chain is deterministic only up to timing: the poses reach the
+interpolator at other instants relative to its 1 kHz ticks than in the recording (delivery
+jitter, loops that wake 50 us to a few ms late), so Ruckig re-plans from slightly different
+states and the slave's steps sample the setpoints at other phases (at the task's 5-15 cm/s
+each millisecond of shift is 0.05-0.15 mm); the start differs (the recording began within
+the master's 1 mm placement tolerance of the start, the re-run within the ease-in's 0.5 mm);
+and a stall of the machine in either run (the original's interpolator or slave, which a
+replay of the input cannot reproduce, or the re-run's) puts the slave behind by up to the
+stall times the speed until the interpolator has caught up, hence the median over all states
+and the percentile only outside stalls.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+from node_procs import Bus, NodeProcess, run_lfd, wait_until
+from teleop_procs import after_stalls
+
+from runtime.bus.messages import ARMS, FaultEvent, MasterPose, Setpoint, SlaveState, decode
+from runtime.nodes.interpolator import InterpolatorParams
+from runtime.nodes.replay import ReplayParams
+from runtime.recording import read_session
+
+pytestmark = pytest.mark.timeout(240)
+
+TASK, SPEED = "looping_single_arm", 2.0
+"""The recorded demonstration: 5 s of looping (no contact, whose refusal would add a
+discontinuity), its script played twice as fast as written (poses up to ~0.15 m/s)."""
+RERUN_P50_TOLERANCE = 0.25e-3
+RERUN_P90_TOLERANCE = 2.0e-3
+DEBUG_DUMP = os.environ.get("LFD_RERUN_DUMP", "")
+"""A path to save both runs' right-tip paths to (.npz), for looking at a failure."""
+MIN_CALM = 0.5
+"""See the module docstring: median error (m) of the right tip over the whole replay; its 90th
+percentile (m) over the states that are not within 100 ms after a stall of either run
+(teleop_procs.after_stalls), which must be at least MIN_CALM of them."""
+RIGHT_OFF = (0.02, 0.02, 0.035)
+"""The re-run slave's right tip at start (m): 3 cm from the nominal start (0.04, 0, 0.02)."""
+SETTLE_TOLERANCE = ReplayParams.__dataclass_fields__["settle_tolerance"].default
+WATCHDOG_S = 1.0
+"""The slave's watchdog in both runs: the stalls of a loaded two-core VM (hundreds of ms
+while other test suites run) must not fault it; what is tested here is the path."""
+LIMIT_MARGIN = 1.02
+"""Ruckig keeps its limits up to rounding; 2 % for the finite differences of the checks."""
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sessions")
+    proc = run_lfd(
+        "record", "--task", TASK, "--demos", "1", "--speed", str(SPEED),
+        "--out", str(out), "--set", f"slave.watchdog_s={WATCHDOG_S}", timeout=150,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out / "demo_000.mcap"
+
+
+class Seen:
+    """What the test's session receives: (rx time, payload or message) per key kind."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.lock = threading.Lock()
+        self.poses: list[tuple[float, str, bytes]] = []
+        self.setpoints: list[tuple[float, Setpoint]] = []
+        self.states: list[tuple[float, SlaveState]] = []
+        self.faults: list[FaultEvent] = []
+        p = bus.prefix
+        self._sub(bus, f"{p}/master/*/measured_cp", self._pose)
+        self._sub(bus, f"{p}/slave/*/servo_cp", self._setpoint)
+        self._sub(bus, f"{p}/slave/*/measured_cp", self._state)
+        self._sub(bus, f"{p}/fault/*", self._fault)
+
+    @staticmethod
+    def _sub(bus: Bus, key: str, fn: Any) -> None:
+        bus._entities.append(bus.session.declare_subscriber(key, fn))
+
+    def _pose(self, s: zenoh.Sample) -> None:
+        with self.lock:
+            self.poses.append((time.monotonic(), str(s.key_expr), s.payload.to_bytes()))
+
+    def _setpoint(self, s: zenoh.Sample) -> None:
+        msg = decode(s.payload.to_bytes(), Setpoint)
+        with self.lock:
+            self.setpoints.append((time.monotonic(), msg))
+
+    def _state(self, s: zenoh.Sample) -> None:
+        msg = decode(s.payload.to_bytes(), SlaveState)
+        with self.lock:
+            self.states.append((time.monotonic(), msg))
+
+    def _fault(self, s: zenoh.Sample) -> None:
+        with self.lock:
+            self.faults.append(decode(s.payload.to_bytes(), FaultEvent))
+
+
+@pytest.fixture(scope="module")
+def rerun(
+    recorded: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[tuple[Seen, str, str]]:
+    """Slave (displaced), interpolator and replay of the recording's master poses."""
+    tmp = tmp_path_factory.mktemp("rerun")
+    bus = Bus(prefix=f"it_{uuid.uuid4().hex[:8]}")
+    seen = Seen(bus)
+    procs: list[NodeProcess] = []
+    try:
+        for name, kind, params in (
+            ("slave", "slave", {"spin_us": 0, "watchdog_s": WATCHDOG_S, "publish_every": 4,
+                                "initial_right_tip": list(RIGHT_OFF)}),
+            ("interpolator", "interpolator", {"spin_us": 0}),
+        ):  # fmt: skip
+            procs.append(NodeProcess(tmp, name, kind, params, bus))
+            wait_until(lambda n=name: bus.is_alive(n), 30, f"{name} alive")
+        replay = NodeProcess(
+            tmp, "replay", "replay", {"sessions": [str(recorded)], "keys": ["master/**"]}, bus
+        )
+        procs.append(replay)
+        code = replay.wait(90)
+        log = replay.log()
+        assert code == 0, log[-3000:]
+        time.sleep(0.2)
+        yield seen, log, bus.prefix
+    finally:
+        for proc in procs:
+            proc.kill()
+        bus.close()
+
+
+def _recorded_poses(path: Path) -> tuple[dict[bytes, int], dict[str, np.ndarray]]:
+    """Payload -> log time (ns) of the recorded master poses; first pose per arm."""
+    times, first = {}, {}
+    for _key, log_ns, _, payload in read_session(path).messages("lfd/master/*/measured_cp"):
+        times[payload] = log_ns
+        msg = decode(payload, MasterPose)
+        first.setdefault(msg.arm, np.asarray(msg.position))
+    return times, first
+
+
+def test_ease_in_reaches_the_first_pose_within_the_limits(
+    recorded: Path, rerun: tuple[Seen, str, str]
+) -> None:
+    seen, log, _ = rerun
+    times, first = _recorded_poses(recorded)
+    replayed_at = [t for t, _, p in seen.poses if p in times]
+    assert replayed_at, "no recorded pose was replayed"
+    t_first = replayed_at[0]
+    ease = [(t, decode(p, MasterPose)) for t, _, p in seen.poses if t < t_first]
+    assert len(ease) > 50 and "ease-in of right, left" in log
+    # the slave was away from the start and reached it before the recorded timing started
+    before = [(t, s) for t, s in seen.states if t < t_first]
+    for arm in ARMS:
+        tips = np.array([s.position for _, s in before if s.arm == arm])
+        assert tips.size, f"no measured state of the {arm} arm before the replay"
+        if arm == "right":
+            assert np.linalg.norm(tips[0] - first[arm]) > 0.02  # it had somewhere to go
+        assert np.linalg.norm(tips[-1] - first[arm]) <= SETTLE_TOLERANCE + 1e-4, arm
+    # the interpolator's setpoints never exceeded its limits: no jump
+    limits = InterpolatorParams().limits()
+    sps = [s for t, s in seen.setpoints if t < t_first]
+    vel = np.abs([s.velocity for s in sps])
+    acc = np.abs([s.acceleration for s in sps if s.acceleration is not None])
+    assert vel.max() <= limits.max_velocity * LIMIT_MARGIN
+    assert acc.max() <= limits.max_acceleration * LIMIT_MARGIN
+    for arm in ARMS:
+        t = np.array([s.stamp_ns for s in sps if s.arm == arm]) / 1e9
+        p = np.array([s.position for s in sps if s.arm == arm])
+        steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        dt = np.maximum(np.diff(t), 1e-3)
+        assert (steps <= np.sqrt(3) * limits.max_velocity * dt * LIMIT_MARGIN + 1e-6).all(), arm
+    # the ease-in poses themselves kept the ease limits (speed)
+    for arm in ARMS:
+        t = np.array([m.stamp_ns for _, m in ease if m.arm == arm]) / 1e9
+        p = np.array([m.position for _, m in ease if m.arm == arm])
+        w = 10  # over 50 ms: the stamps are the put times, a few ms of jitter each
+        speed = np.linalg.norm(p[w:] - p[:-w], axis=1) / (t[w:] - t[:-w])
+        assert speed.max() <= ReplayParams(sessions=["x"]).ease_max_velocity * 1.05, arm
+    assert not [f for f in seen.faults if f.node == "slave"], seen.faults
+
+
+def test_rerun_reproduces_the_recorded_slave_path(
+    recorded: Path, rerun: tuple[Seen, str, str]
+) -> None:
+    seen, _, _ = rerun
+    times, _ = _recorded_poses(recorded)
+    matched = [(t, times[p]) for t, _, p in seen.poses if p in times]
+    assert len(matched) == len(times), "every recorded pose is replayed once"
+    offset = float(np.median([t - log_ns / 1e9 for t, log_ns in matched]))
+    start, end = matched[0][0], matched[-1][0]
+    session = read_session(recorded)
+    rec = [(m.log_time_ns / 1e9 + offset, m.message.position)
+           for m in session.decoded("lfd/slave/right/measured_cp")]  # fmt: skip
+    t_rec, p_rec = np.array([t for t, _ in rec]), np.array([p for _, p in rec])
+    run = [(t, s.position) for t, s in seen.states if s.arm == "right"]
+    t_run, p_run = np.array([t for t, _ in run]), np.array([p for _, p in run])
+    inside = (t_rec >= start) & (t_rec <= end)
+    assert inside.sum() > 200
+    again = np.column_stack([np.interp(t_rec, t_run, p_run[:, k]) for k in range(3)])
+    error = np.linalg.norm(again - p_rec, axis=1)[inside]
+    # stalls no replay reproduces: of the original interpolator and slave, of the re-run's
+    streams = [
+        np.array([log / 1e9 + offset for _, log, _, _ in session.messages(f"lfd/{key}")])
+        for key in ("slave/right/servo_cp", "slave/right/measured_cp")
+    ]
+    streams.append(np.array([t for t, s in seen.setpoints if s.arm == "right"]))
+    calm = ~after_stalls(t_rec, t_run, *streams)[inside]
+    p50 = float(np.median(error))
+    p90 = float(np.percentile(error[calm], 90)) if calm.any() else float("inf")
+    print(
+        f"re-run error of the right tip: median {p50 * 1e3:.3f} mm; outside stalls "
+        f"({calm.sum()}/{calm.size} states) p90 {p90 * 1e3:.3f} mm, "
+        f"max {error[calm].max() * 1e3 if calm.any() else float('nan'):.3f} mm"
+    )
+    if DEBUG_DUMP:
+        np.savez(DEBUG_DUMP, t_rec=t_rec, p_rec=p_rec, t_run=t_run, p_run=p_run,
+                 matched=np.array(matched))  # fmt: skip
+    assert p50 <= RERUN_P50_TOLERANCE, p50
+    assert calm.sum() >= MIN_CALM * calm.size, f"only {calm.sum()}/{calm.size} outside stalls"
+    assert p90 <= RERUN_P90_TOLERANCE, p90
