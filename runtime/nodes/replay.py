@@ -243,6 +243,7 @@ class ReplayNode(Node):
         self._local: queue.SimpleQueue[ReplayControl] = queue.SimpleQueue()
         self._placement = get_placement(p.placement)
         self.ease_ins = 0
+        self.operating_state = "PAUSED" if p.paused else "ENABLED"
         self.log.info(
             "replaying %d message(s) of %d file(s), %.2f s at rate %g%s%s",
             len(self.timeline.messages), len(self.timeline.segments), self.timeline.duration_s,

@@ -4,10 +4,13 @@ Every recording here is a real MCAP file written with the recorder's writer
 (:func:`write_session`); the replay is a fresh ``lfd replay`` process that connects to the
 test's session; the test's subscriber sees what reaches the bus.
 
-Timing tolerance: the inter-message spacing at ``--rate 1`` (and 2) is kept within 3 ms at
-the 99th percentile in the default run, on two cores shared with other work (the replay
-sleeps to each deadline; a 1 ms sleep of a loaded VM overshoots by up to a few ms); the
-slow variant asks for 1 ms on an otherwise idle machine.
+Timing tolerance: at ``--rate 1`` (and 2) each inter-message spacing is the recorded one
+(divided by the rate) within LOOSE_P99_S = 10 ms at the 99th percentile in the default run,
+and the whole replay lasts the recorded time within 5 %: the replay sleeps to each deadline
+(it does not spin: two cores are shared by every node), and on a VM loaded by other test
+suites (load 20 on 2 cores) a 1 ms sleep wakes 2-8 ms late (measured there: p50 1.9 ms,
+p99 7.9 ms for 2 ms spacings). The slow variant asks for STRICT_P99_S = 1 ms at 200 Hz over
+10 s, for an idle machine.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from runtime.recording import SessionWriter, make_session_metadata, read_session
 
 MS = 1_000_000
 T0 = 7_000 * MS
-LOOSE_P99_S = 0.003
+LOOSE_P99_S = 0.010
 STRICT_P99_S = 0.001
 
 
@@ -159,8 +162,9 @@ def test_rate_keeps_the_recorded_spacing(bus: Bus, session: Path, rate: float) -
     assert code == 0, err[-3000:]
     wait_until(lambda: len(seen.payloads()) >= 300, 10, "every message")
     errors = _spacing_errors(session, seen, rate)
+    print(f"rate {rate}: spacing error p50/p99/max ms", np.percentile(errors, [50, 99, 100]) * 1e3)
     span = seen.times()[-1] - seen.times()[0]
-    assert span == pytest.approx(0.598 / rate, abs=0.05)
+    assert span == pytest.approx(0.598 / rate, rel=0.05, abs=0.02)
     assert np.percentile(errors, 99) < LOOSE_P99_S, np.percentile(errors, [50, 99, 100])
 
 
@@ -173,6 +177,7 @@ def test_rate_1_spacing_p99_under_a_millisecond(bus: Bus, tmp_path: Path) -> Non
     assert code == 0, err[-3000:]
     wait_until(lambda: len(seen.payloads()) >= 2000, 10, "every message")
     errors = _spacing_errors(path, seen, 1.0)
+    print("rate 1, 10 s: spacing error p50/p99/max ms", np.percentile(errors, [50, 99, 100]) * 1e3)
     assert np.percentile(errors, 99) < STRICT_P99_S, np.percentile(errors, [50, 99, 100])
 
 
