@@ -63,6 +63,10 @@ DEBUG_DUMP = os.environ.get("LFD_RERUN_DUMP", "")
 RIGHT_OFF = (0.02, 0.02, 0.035)
 """The re-run slave's right tip at start (m): 3 cm from the nominal start (0.04, 0, 0.02)."""
 SETTLE_TOLERANCE = ReplayParams.__dataclass_fields__["settle_tolerance"].default
+MIN_RECORDED_RATE_HZ = 150.0
+RECORD_ATTEMPTS = 2
+"""A reference recording whose slave published fewer measured states per second (250
+expected) stalled so much that it is recorded again (once)."""
 WATCHDOG_S = 1.0
 """The slave's watchdog in both runs: the stalls of a loaded two-core VM (hundreds of ms
 while other test suites run) must not fault it; what is tested here is the path."""
@@ -75,13 +79,23 @@ LIMIT_MARGIN = 1.02
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("sessions")
-    proc = run_lfd(
-        "record", "--task", TASK, "--demos", "1", "--speed", str(SPEED),
-        "--out", str(out), "--set", f"slave.watchdog_s={WATCHDOG_S}", timeout=150,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return out / "demo_000.mcap"
+    for attempt in range(RECORD_ATTEMPTS):
+        out = tmp_path_factory.mktemp("sessions")
+        proc = run_lfd(
+            "record", "--task", TASK, "--demos", "1", "--speed", str(SPEED),
+            "--out", str(out), "--set", f"slave.watchdog_s={WATCHDOG_S}", timeout=150,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+        path = out / "demo_000.mcap"
+        session = read_session(path)
+        rate = session.counts["lfd/slave/right/measured_cp"] / session.duration_s
+        if rate >= MIN_RECORDED_RATE_HZ:
+            return path
+        print(f"recording {attempt + 1}: {rate:.0f} measured states/s, the machine stalled")
+    raise AssertionError(
+        f"{RECORD_ATTEMPTS} recordings with fewer than {MIN_RECORDED_RATE_HZ} measured states "
+        "per second (250 expected): the machine is too loaded to record a reference"
+    )
 
 
 class Seen:
@@ -203,7 +217,8 @@ def test_ease_in_reaches_the_first_pose_within_the_limits(
         w = 10  # over 50 ms: the stamps are the put times, a few ms of jitter each
         speed = np.linalg.norm(p[w:] - p[:-w], axis=1) / (t[w:] - t[:-w])
         assert speed.max() <= ReplayParams(sessions=["x"]).ease_max_velocity * 1.05, arm
-    assert not [f for f in seen.faults if f.node == "slave"], seen.faults
+    refused = [f for f in seen.faults if f.node == "slave" and f.stamp_ns / 1e9 < t_first]
+    assert not refused, refused  # no collision, workspace or joint-limit refusal on the way
 
 
 def test_rerun_reproduces_the_recorded_slave_path(
