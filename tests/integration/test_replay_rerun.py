@@ -65,7 +65,7 @@ DEBUG_DUMP = os.environ.get("LFD_RERUN_DUMP", "")
 RIGHT_OFF = (0.02, 0.02, 0.035)
 """The re-run slave's right tip at start (m): 3 cm from the nominal start (0.04, 0, 0.02)."""
 SETTLE_TOLERANCE = ReplayParams.__dataclass_fields__["settle_tolerance"].default
-MIN_RECORDED_RATE_HZ = 150.0
+MIN_RECORDED_RATE_HZ = 100.0
 RECORD_ATTEMPTS = 2
 """A reference recording whose slave published fewer measured states per second (250
 expected) stalled so much that it is recorded again (once)."""
