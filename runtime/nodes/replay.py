@@ -52,10 +52,12 @@ from __future__ import annotations
 
 import queue
 import time
-from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from dataclasses import dataclass
+from typing import Annotated, Any, ClassVar
 
+import msgspec
 import numpy as np
+from msgspec import Meta
 
 from runtime.bus.messages import (
     ARMS,
@@ -79,61 +81,47 @@ LINGER_S = 0.3
 """After the last message the session stays open this long, so that the tail is delivered."""
 
 
-@dataclass(frozen=True)
-class ReplayParams:
+def _f(description: str, **bounds: float) -> Meta:
+    return Meta(description=description, **bounds)
+
+
+class ReplayParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters of :class:`ReplayNode` (validated before anything starts)."""
 
-    sessions: list[str] = field(
-        default_factory=list, metadata={"help": "MCAP files or folders of them, played in order"}
+    sessions: Annotated[list[str], _f("MCAP files or folders of them, played in order")] = (
+        msgspec.field(default_factory=list)
     )
-    rate: float = field(
-        default=1.0, metadata={"min": 0.0, "max": 1000.0, "help": "speed; 0 = as fast as taken"}
+    rate: Annotated[float, _f("speed; 0 = as fast as taken", ge=0.0, le=1000.0)] = 1.0
+    loop: Annotated[bool, _f("start again after the last message")] = False
+    start_s: Annotated[float, _f("skip what comes before (s into the replay)", ge=0.0)] | None = (
+        None
     )
-    loop: bool = field(default=False, metadata={"help": "start again after the last message"})
-    start_s: float | None = field(
-        default=None, metadata={"min": 0.0, "help": "skip what comes before (s into the replay)"}
+    end_s: Annotated[float, _f("stop after this time (s into the replay)", ge=0.0)] | None = None
+    keys: Annotated[list[str], _f("key expressions to replay (empty: all)")] = msgspec.field(
+        default_factory=list
     )
-    end_s: float | None = field(
-        default=None, metadata={"min": 0.0, "help": "stop after this time (s into the replay)"}
+    remap: Annotated[list[str], _f("FROM=TO key remapping (after the prefix)")] = msgspec.field(
+        default_factory=list
     )
-    keys: list[str] = field(
-        default_factory=list, metadata={"help": "key expressions to replay (empty: all)"}
+    paused: Annotated[bool, _f("start paused (after the ease-in)")] = False
+    ease_in: Annotated[bool, _f("move the slave to the first pose before the timing")] = True
+    placement: Annotated[str, _f("ease-in path planner (lfd.placements)")] = "scene"
+    ease_max_velocity: Annotated[float, _f("ease-in tip speed limit (m/s)", ge=1e-6)] = 0.1
+    ease_max_acceleration: Annotated[
+        float, _f("ease-in tip acceleration limit (m/s^2)", ge=1e-6)
+    ] = 1.0
+    ease_max_jerk: Annotated[float, _f("ease-in tip jerk limit (m/s^3)", ge=1e-6)] = 20.0
+    ease_rate_hz: Annotated[float, _f("ease-in pose rate (Hz)", ge=10.0, le=2000.0)] = 200.0
+    settle_tolerance: Annotated[float, _f("measured tips this close to the start (m)", ge=1e-6)] = (
+        0.0005
     )
-    remap: list[str] = field(
-        default_factory=list, metadata={"help": "FROM=TO key remapping (after the prefix)"}
+    settle_timeout_s: Annotated[float, _f("longest wait for the tips to settle (s)", ge=0.0)] = 5.0
+    measured_timeout_s: Annotated[float, _f("wait this long for a measured state (s)", ge=0.0)] = (
+        2.0
     )
-    paused: bool = field(default=False, metadata={"help": "start paused (after the ease-in)"})
-    ease_in: bool = field(
-        default=True, metadata={"help": "move the slave to the first pose before the timing"}
-    )
-    placement: str = field(
-        default="scene", metadata={"help": "ease-in path planner (lfd.placements)"}
-    )
-    ease_max_velocity: float = field(
-        default=0.1, metadata={"min": 1e-6, "help": "ease-in tip speed limit (m/s)"}
-    )
-    ease_max_acceleration: float = field(
-        default=1.0, metadata={"min": 1e-6, "help": "ease-in tip acceleration limit (m/s^2)"}
-    )
-    ease_max_jerk: float = field(
-        default=20.0, metadata={"min": 1e-6, "help": "ease-in tip jerk limit (m/s^3)"}
-    )
-    ease_rate_hz: float = field(
-        default=200.0, metadata={"min": 10.0, "max": 2000.0, "help": "ease-in pose rate (Hz)"}
-    )
-    settle_tolerance: float = field(
-        default=0.0005, metadata={"min": 1e-6, "help": "measured tips this close to the start (m)"}
-    )
-    settle_timeout_s: float = field(
-        default=5.0, metadata={"min": 0.0, "help": "longest wait for the tips to settle (s)"}
-    )
-    measured_timeout_s: float = field(
-        default=2.0, metadata={"min": 0.0, "help": "wait this long for a measured state (s)"}
-    )
-    wait_subscribers_s: float = field(
-        default=2.0,
-        metadata={"min": 0.0, "help": "wait this long for a subscriber before the first message"},
-    )
+    wait_subscribers_s: Annotated[
+        float, _f("wait this long for a subscriber before the first message", ge=0.0)
+    ] = 2.0
 
     def __post_init__(self) -> None:
         if not self.sessions:

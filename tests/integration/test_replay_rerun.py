@@ -64,7 +64,7 @@ DEBUG_DUMP = os.environ.get("LFD_RERUN_DUMP", "")
 """A path to save both runs' right-tip paths to (.npz), for looking at a failure."""
 RIGHT_OFF = (0.02, 0.02, 0.035)
 """The re-run slave's right tip at start (m): 3 cm from the nominal start (0.04, 0, 0.02)."""
-SETTLE_TOLERANCE = ReplayParams.__dataclass_fields__["settle_tolerance"].default
+SETTLE_TOLERANCE = ReplayParams(sessions=["x"]).settle_tolerance
 MIN_RECORDED_RATE_HZ = 100.0
 RECORD_ATTEMPTS = 2
 """A reference recording whose slave published fewer measured states per second (250
