@@ -1,12 +1,14 @@
 """``lfd replay SESSION --compare-planners A,B,...``: same input, different planners.
 
 The measured start of each replayed session (its demonstration's initial condition: the
-slave's measured left tip minus right tip, eq. 12, as ``lfd learn`` builds it) is given to
-every planner, each fitted on the *other* completed demonstrations of the session's folder
-(the session itself is held out), in this process through the planner registry
-(:func:`runtime.planning.evaluation.evaluate_trial`). The plans are drawn beside the
-recorded measured path (PNG, one row per session: x, y, z against normalised time and a
-3-D view) and scored against it (mean and RMS error after time normalisation, plan time).
+slave's measured left tip minus right tip, eq. 12, as ``lfd learn`` builds it) goes to the
+planner node (:mod:`runtime.nodes.planner`, run in this process on a loopback port of its
+own, ``source = "sessions"``) serving the *other* completed demonstrations of the session's
+folder (the session itself is held out): for each planner a PlannerSelect on
+``{prefix}/planner/select`` swaps it in, a PlanRequest on ``{prefix}/planner/plan`` asks
+for the plan. The plans are drawn beside the recorded measured path (PNG: x, y, z against
+normalised time and a 3-D view) and scored against it (mean and RMS error after time
+normalisation; the plan time the node reports).
 
 Writes ``OUT/compare_<session>.png`` and ``OUT/compare.json``; prints one table row per
 session and planner.
@@ -54,6 +56,8 @@ def compare_planners(args: argparse.Namespace) -> int:
     for row in rows:
         for r in row["planners"]:
             mean = "failed" if r["error"] else f"{r['mean_error'] * 1e3:8.3f}"
+            if r["error"]:
+                print(f"  {r['planner']}: {r['error']}", file=sys.stderr)
             rms = "" if r["error"] else f"{r['rms_error'] * 1e3:8.3f}"
             ms = "" if r["error"] else f"{r['plan_ms']:8.3f}"
             print(f"{Path(row['session']).name:<24} {r['planner']:<10} {mean:>8} {rms:>8} {ms:>8}")
@@ -66,8 +70,10 @@ def _compare_one(
     path: Path, names: list[str], params: dict[str, dict[str, Any]], out: Path
 ) -> dict[str, Any]:
     """Hold ``path`` out of its folder's demonstrations, plan from its start with each planner."""
-    from runtime.planning import PlanningError, get_planner
-    from runtime.planning.evaluation import evaluate_trial
+    import tempfile
+
+    from runtime.planning import PlanningError
+    from runtime.planning.metrics import mean_error, rms_error, time_normalise
     from runtime.recording.demonstrations import load_recorded_demonstrations
 
     demos = load_recorded_demonstrations(path.parent)
@@ -81,29 +87,122 @@ def _compare_one(
             f"{path}: the folder has no other completed demonstration to fit the planners on"
         )
     query = demos[held[0]]
+    task = str(query.metadata.get("task") or "")
+    with tempfile.TemporaryDirectory(prefix="lfd-compare-") as tmp:
+        for d in train:  # the planner node reads a folder: the others, linked
+            Path(tmp, Path(d.metadata["source"]).name).symlink_to(d.metadata["source"])
+        replies = plan_through_node(Path(tmp), task, query.initial_condition, names, params)
     results, plans = [], {}
     for name in names:
-        trial, traj = evaluate_trial(get_planner(name, **params[name]), train, query, held[0])
-        results.append(
-            {
-                "planner": name,
-                "mean_error": trial.mean_error,
-                "rms_error": trial.rms_error,
-                "plan_ms": trial.plan_ms,
-                "error": trial.error,
-            }
-        )
-        if traj is not None:
-            plans[name] = traj.states
+        reply = replies[name]
+        row: dict[str, Any] = {"planner": name, "error": reply if isinstance(reply, str) else ""}
+        if not isinstance(reply, str):
+            states = np.asarray(reply.trajectory.states)[:, : query.n_dims]
+            demo = time_normalise(query.t, query.states, len(states))
+            row.update(
+                mean_error=mean_error(states, demo),
+                rms_error=rms_error(states, demo),
+                plan_ms=reply.plan_ms,
+                n_demos=reply.n_demos,
+            )
+            plans[name] = states
+        results.append(row)
     out.mkdir(parents=True, exist_ok=True)
     figure = draw_comparison(out / f"compare_{path.stem}.png", query, plans, path.name)
     return {
         "session": source,
+        "task": task,
         "initial_condition": query.initial_condition.tolist(),
         "n_train": len(train),
         "planners": results,
         "figure": str(figure),
+        "via": "planner node",
     }
+
+
+def plan_through_node(
+    folder: Path,
+    task: str,
+    initial_condition: np.ndarray,
+    names: list[str],
+    params: dict[str, dict[str, Any]],
+    timeout_s: float = 120.0,
+) -> dict[str, Any]:
+    """Plans of each planner of ``names`` from the planner node serving ``folder``.
+
+    Returns ``name -> PlanReply`` (ok) or ``name -> str`` (why there is no plan).
+    """
+    import socket
+    import threading
+    import uuid
+
+    import zenoh
+
+    from runtime.bus.keys import Keys
+    from runtime.bus.messages import Ack, PlannerSelect, PlanReply, PlanRequest
+    from runtime.bus.node import NodeContext
+    from runtime.bus.query import QueryError, query
+    from runtime.bus.zenoh_config import ZenohSection
+    from runtime.nodes.planner import PlannerNode
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    keys = Keys(f"compare_{uuid.uuid4().hex[:8]}")
+    node_params = {
+        "planner": names[0], "params": params[names[0]], "source": "sessions",
+        "sessions": [str(folder)], "tasks": [task] if task else [],
+        "coverage_radius": 1.0,  # a comparison plans from any start: no coverage refusal
+    }  # fmt: skip
+    node = PlannerNode(
+        "planner",
+        node_params,
+        NodeContext(prefix=keys.prefix, zenoh=ZenohSection(listen=[endpoint])),
+    )
+    thread = threading.Thread(target=node.main, name="compare-planner-node", daemon=True)
+    thread.start()
+    out: dict[str, Any] = {}
+    try:
+        with zenoh.open(ZenohSection(connect=[endpoint]).to_zenoh_config()) as session:
+            _wait_alive(session, keys.alive("planner"), thread, timeout_s)
+            for i, name in enumerate(names):
+                try:
+                    if i:
+                        select = PlannerSelect(request_id=name, planner=name, params=params[name])
+                        ack = query(session, keys.planner_select(), select, Ack, timeout_s)
+                        if not ack.ok:
+                            out[name] = f"select refused: {ack.error}"
+                            continue
+                    request = PlanRequest(
+                        request_id=name,
+                        initial_condition=tuple(float(x) for x in initial_condition),
+                        task=task,
+                        planner=name,
+                    )
+                    reply = query(session, keys.planner_plan(), request, PlanReply, timeout_s)
+                    out[name] = reply if reply.ok else f"refused ({reply.code}): {reply.error}"
+                except QueryError as exc:
+                    out[name] = str(exc)
+    finally:
+        node.request_stop("comparison done")
+        thread.join(timeout=10.0)
+    return out
+
+
+def _wait_alive(session: Any, token: str, thread: Any, timeout_s: float) -> None:
+    """Until the planner node's liveliness token exists (it is then fitted and serving)."""
+    import time
+
+    from runtime.planning import PlanningError
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if not thread.is_alive():
+            raise PlanningError("the planner node stopped before serving (see its log above)")
+        if list(session.liveliness().get(token, timeout=0.5)):
+            return
+        time.sleep(0.05)
+    raise PlanningError(f"the planner node was not serving after {timeout_s:.0f} s")
 
 
 def draw_comparison(path: Path, recorded: Any, plans: dict[str, np.ndarray], title: str) -> Path:

@@ -19,8 +19,9 @@ stop. From the bus: a ReplayControl on ``{prefix}/replay/{name}`` (docs/protocol
 progress line on stderr (a terminal) shows the playback time and the messages sent.
 
 ``--compare-planners dtw_lwr,nearest,promp``: instead of publishing, the session's measured
-start goes to each planner (fitted in-process on the other demonstrations of the session's
-folder), and a figure of their plans beside the recorded path is written to ``--out``.
+start goes to the planner node (run in this process) serving the other demonstrations of
+the session's folder, once per planner (a live swap each), and a figure of their plans
+beside the recorded path is written to ``--out``.
 
 Exit codes: 0 done, 1 the replay failed, 2 bad input (a file that cannot be read, an
 invalid option), 130 interrupted.

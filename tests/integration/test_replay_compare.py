@@ -2,8 +2,9 @@
 
 The recordings are real MCAP files written with the recorder's writer from the emulated
 surgeon's demonstrations (the slave's measured tips, as the recorder stores them); a fresh
-``lfd`` process reads them back, fits each planner on the other demonstrations and plans
-from the replayed session's measured start.
+``lfd`` process reads them back, has the planner node (in that process, on a loopback port)
+fit each planner on the other demonstrations and plan from the replayed session's measured
+start.
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ def test_same_start_different_planners_side_by_side(folder: Path, tmp_path: Path
     assert figure.stat().st_size > 20_000 and figure.read_bytes()[:4] == b"\x89PNG"
     (report,) = json.loads((tmp_path / "compare.json").read_text())
     assert report["n_train"] == 5 and report["session"] == str(session)
+    assert report["via"] == "planner node"
     rows = {r["planner"]: r for r in report["planners"]}
     assert list(rows) == ["dtw_lwr", "nearest", "promp"]
     errors = [rows[n]["mean_error"] for n in rows]
