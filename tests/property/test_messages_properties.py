@@ -12,6 +12,7 @@ from runtime.bus.messages import (
     ARMS,
     FAULT_CODES,
     OPERATING_STATES,
+    REPLAY_COMMANDS,
     SESSION_EVENTS,
     SEVERITIES,
     Ack,
@@ -25,6 +26,7 @@ from runtime.bus.messages import (
     PlannerStatus,
     PlanReply,
     PlanRequest,
+    ReplayControl,
     SessionEvent,
     Setpoint,
     SlaveState,
@@ -208,6 +210,12 @@ STRATEGIES: dict[type[Message], st.SearchStrategy[Message]] = {
             detail=TEXT,
             **COMMON,
         )
+    ),
+    ReplayControl: st.builds(
+        ReplayControl,
+        command=st.sampled_from(REPLAY_COMMANDS),
+        count=st.integers(1, 2**63 - 1),
+        **COMMON,
     ),
 }
 

@@ -28,6 +28,7 @@ from runtime.bus.messages import (
     PlanReply,
     PlanRequest,
     RejectCounter,
+    ReplayControl,
     SessionEvent,
     Setpoint,
     SlaveState,
@@ -111,6 +112,7 @@ EXAMPLES: list[Message] = [
         min_demo_duration_s=(2.96,),
         coverage_radius=(0.024,),
     ),
+    ReplayControl(seq=15, stamp_ns=150, command="step", count=3),
 ]
 
 
@@ -539,6 +541,7 @@ def test_protocol_doc_lists_every_key() -> None:
         k.fault("NODE"),
         k.heartbeat("NODE"),
         k.alive("NODE"),
+        k.replay_control("NODE"),
     ]
     for key in builders:
         pattern = key.replace("PREFIX", "{prefix}").replace("NODE", "{node}")
