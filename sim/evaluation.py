@@ -99,17 +99,23 @@ def parse_params(items: list[str], planners: list[str]) -> dict[str, dict[str, A
     return params
 
 
-def task_success_fn(task: str):
-    """A success function for :func:`runtime.planning.evaluation.leave_one_out` on ``task``."""
-    from sim.tasks import split_states, task_success
+def task_success_fn(task: str, return_tolerance: float | None = None):
+    """A success function for :func:`runtime.planning.evaluation.leave_one_out` on ``task``.
+
+    The plan is judged against the held-out demonstration's true start (its first recorded
+    right tip), with ``return_tolerance`` (m; default :data:`sim.tasks.RETURN_TOLERANCE`)
+    for the return of TOUCH AND RETURN.
+    """
+    from sim.tasks import RETURN_TOLERANCE, split_states, task_success
+
+    tolerance = RETURN_TOLERANCE if return_tolerance is None else return_tolerance
 
     def success(traj, held_out) -> dict[str, Any]:
         # The left tip is where the held-out demonstration had it: its right start plus
         # the initial condition (at execution both tips are measured).
-        right, left = split_states(
-            task, traj.states, held_out.initial_condition, right_start=held_out.states[0, :3]
-        )
-        result = task_success(task, right, left)
+        start = held_out.states[0, :3]
+        right, left = split_states(task, traj.states, held_out.initial_condition, right_start=start)
+        result = task_success(task, right, left, right_start=start, return_tolerance=tolerance)
         return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in result.items()}
 
     return success
@@ -124,6 +130,7 @@ def evaluate_tasks(
     """Leave-one-out on each task's demonstrations; returns (results for JSON, artefacts
     for figures)."""
     from runtime.planning.evaluation import leave_one_out
+    from sim.tasks import return_tolerance
 
     results: dict[str, Any] = {}
     artefacts: dict[str, Any] = {}
@@ -136,7 +143,7 @@ def evaluate_tasks(
                 demos,
                 name,
                 params.get(name),
-                success_fn=task_success_fn(task),
+                success_fn=task_success_fn(task, return_tolerance(demos)),
                 progress=lambda line, task=task: progress(f"[{task}] {line}"),
             )
             results[task][name] = summary.as_dict()

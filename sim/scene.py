@@ -62,12 +62,47 @@ class Scene:
 DEFAULT_SCENE = Scene()
 
 # Nominal tip positions at the start of a demonstration; the initial condition of eq. 12
-# (left tip minus right tip) is varied around NOMINAL_LEFT_TIP - NOMINAL_RIGHT_TIP.
-# The right tip starts above the left shaft's axis (the left shaft descends from its port),
-# so that it stays clearly off that axis over the whole range of initial conditions: the
-# loops of the LOOPING tasks are counted around that axis (see sim.tasks).
-NOMINAL_LEFT_TIP = np.array([-0.03, 0.0, -0.01])
-NOMINAL_RIGHT_TIP = np.array([0.04, 0.0, 0.02])
+# (left tip minus right tip) is varied around NOMINAL_IC = NOMINAL_LEFT_TIP - NOMINAL_RIGHT_TIP,
+# each tip taking half of the change (see sim.surgeon.draw_right_start). The right tip starts
+# well above the left shaft's axis (the left shaft descends from its port), so that it stays
+# clearly off that axis (at least 15 mm) over the whole range of initial conditions: the
+# loops of the LOOPING tasks are counted around that axis and the touch swings around it.
+NOMINAL_LEFT_TIP = np.array([-0.03, 0.0, -0.02])
+NOMINAL_RIGHT_TIP = np.array([0.04, 0.0, 0.03])
+NOMINAL_IC = NOMINAL_LEFT_TIP - NOMINAL_RIGHT_TIP
+"""Nominal initial condition (m), left tip minus right tip (eq. 12)."""
+
+
+def shaft_backs(tips: np.ndarray, arm: str, scene: Scene = DEFAULT_SCENE) -> np.ndarray:
+    """Back ends of the rigid shafts ending at ``tips`` (N, 3) or (3,) through ``arm``'s port.
+
+    The shaft is the capsule the slave checks (:mod:`sim.instruments`): length
+    ``scene.max_insertion``, ending at the tip and passing through the port.
+    """
+    tips = np.asarray(tips, dtype=float)
+    axis = tips - scene.port(arm)
+    norm = np.sqrt(np.sum(axis * axis, axis=-1, keepdims=True))
+    return tips - axis * (scene.max_insertion / norm)
+
+
+def shaft_axis_distances(
+    right: np.ndarray, left: np.ndarray, scene: Scene = DEFAULT_SCENE
+) -> np.ndarray:
+    """Distance (m) between the two shafts' axes (capsule segments), sample by sample.
+
+    Parameters
+    ----------
+    right, left : ndarray of shape (N, 3)
+        Tip positions. The instruments collide where the distance is below
+        ``2 * scene.shaft_radius`` (the slave refuses such a configuration).
+
+    Returns
+    -------
+    ndarray of shape (N,)
+    """
+    return segment_distances(
+        shaft_backs(right, "right", scene), right, shaft_backs(left, "left", scene), left
+    )
 
 
 def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:

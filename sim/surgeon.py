@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.scene import DEFAULT_SCENE, NOMINAL_RIGHT_TIP, Scene
+from sim.scene import DEFAULT_SCENE, NOMINAL_IC, NOMINAL_RIGHT_TIP, Scene
 from sim.variability import (
     SmoothDeviation,
     TimeWarp,
@@ -39,14 +39,31 @@ TASKS = (TOUCH_AND_RETURN, LOOPING_SINGLE_ARM, LOOPING_TWO_ARMS)
 NOMINAL_DURATION = {TOUCH_AND_RETURN: 4.0, LOOPING_SINGLE_ARM: 8.0, LOOPING_TWO_ARMS: 8.0}
 """Duration (s) of the clean script of each task."""
 
-# TOUCH AND RETURN geometry.
-TOUCH_STANDOFF = 0.001
+# TOUCH AND RETURN geometry, in the left-shaft frame at the left tip.
+TOUCH_STANDOFF = 0.0005
 """How far (m) short of contact the surgeon's touch stops (tip centres at 2 r + TOUCH_STANDOFF).
 
-The tip surfaces come within a millimetre, which counts as touching (``TOUCH_TOLERANCE``)
-and stays clear of the slave's collision check, which refuses any setpoint in contact."""
-TOUCH_ARC = 0.003
-"""Sideways bulge (m) of the reach, the same going out and coming back."""
+The tip surfaces come within half a millimetre, well inside the contact tolerance of
+:data:`sim.tasks.TOUCH_TOLERANCE` (1 mm), and the instruments never touch: the slave refuses
+any setpoint in contact."""
+TOUCH_SIDE = 0.0
+"""Angle (rad, from ``e_up`` towards ``e_side``) of the face of the left tip that is touched.
+
+The surgeon always touches the top of the left jaw (the face towards the right port, so the
+right shaft leaves the contact away from the left tip). Coming from wherever the right tip
+starts, the approach winds around the left shaft to the top, from the side it starts on (by
+up to 40 degrees either way over the range of initial conditions): the path bends one way or
+the other, so it is a smooth but non-linear function of the initial condition."""
+TOUCH_WIND_RADIUS = 0.02
+"""Distance (m) from the left shaft's axis at which the right tip winds around it."""
+TOUCH_BEHIND = 0.04
+"""How far (m) behind the left tip, along its shaft, the right tip winds around the shaft."""
+TOUCH_STAGES = ((0.0, 0.45), (0.05, 0.6), (0.45, 1.0))
+"""Parts of the reach (its progress from 0 to 1) over which the right tip closes in to
+``TOUCH_WIND_RADIUS`` from the left shaft ``TOUCH_BEHIND`` behind its tip, winds around the
+shaft to ``TOUCH_SIDE``, and slides forward along the shaft onto the jaw at a shallow angle
+(so a plan that runs early or late along the slide neither misses nor presses the tip);
+minimum-jerk each."""
 TOUCH_PHASES = (0.45, 0.55)
 """Phases at which the touch starts and ends (the tip dwells at the contact in between)."""
 TOUCH_STEADY = (0.35, 0.65)
@@ -166,24 +183,40 @@ def spin_profile(u: np.ndarray, ramp: float = LOOP_SPIN_RAMP) -> np.ndarray:
 
 @dataclass(frozen=True)
 class TouchPath:
-    """Nominal TOUCH AND RETURN: reach the left tip, dwell at it, come back."""
+    """Nominal TOUCH AND RETURN: wind around the left shaft to the jaw's face, dwell, come back.
+
+    In the left-shaft frame at the (static) left tip the right tip's cylindrical coordinates
+    go from those of its start ``(h0, rho0, theta0)`` to those of the contact ``(0, 2 r +
+    TOUCH_STANDOFF, TOUCH_SIDE)`` in three overlapping stages (``TOUCH_STAGES``): close in to
+    ``TOUCH_WIND_RADIUS`` from the shaft, wind around it to the touched side while moving
+    along it to the tip's level, push radially onto the jaw's face. The progress is
+    ``min_jerk(u / 0.45) - min_jerk((u - 0.55) / 0.45)``: the return retraces the reach. The
+    angle swept, ``TOUCH_SIDE - theta0``, depends on where the right tip starts around the
+    left shaft, so the path is a non-linear (but smooth) function of the initial condition.
+    """
 
     right_start: np.ndarray
     left_start: np.ndarray
-    contact: np.ndarray
-    bulge: np.ndarray
+    start: tuple[float, float, float]
+    contact_rho: float
+    sweep: float
+    scene: Scene
+    anchor: np.ndarray
 
     @classmethod
     def build(cls, right_start: np.ndarray, left_start: np.ndarray, scene: Scene) -> TouchPath:
-        towards_right = right_start - left_start
-        towards_right = towards_right / np.linalg.norm(towards_right)
-        contact = left_start + (2.0 * scene.shaft_radius + TOUCH_STANDOFF) * towards_right
-        line = contact - right_start
-        up = np.array([0.0, 0.0, 1.0])
-        normal = up - (up @ line) / (line @ line) * line
-        if np.linalg.norm(normal) < 1e-6:
-            normal = np.array([0.0, 1.0, 0.0]) - line[1] / (line @ line) * line
-        return cls(right_start, left_start, contact, TOUCH_ARC * normal / np.linalg.norm(normal))
+        start = to_cylindrical(right_start, left_start, scene)
+        sweep = (TOUCH_SIDE - start[2] + np.pi) % (2 * np.pi) - np.pi
+        contact_rho = 2.0 * scene.shaft_radius + TOUCH_STANDOFF
+        h0, rho0, theta0 = (np.array([v]) for v in start)
+        left0 = left_start[None]
+        anchor = _from_cylindrical(h0, rho0, theta0, left0, left_frame(left0, scene))
+        return cls(right_start, left_start, start, contact_rho, float(sweep), scene, anchor)
+
+    @property
+    def contact(self) -> np.ndarray:
+        """Where the right tip dwells during the touch, shape (3,)."""
+        return self.right(np.array([0.5 * sum(TOUCH_PHASES)]), self.left(np.zeros(1)))[0]
 
     def left(self, u: np.ndarray) -> np.ndarray:
         return np.broadcast_to(self.left_start, (*np.shape(u), 3)).copy()
@@ -191,11 +224,16 @@ class TouchPath:
     def right(self, u: np.ndarray, left: np.ndarray) -> np.ndarray:
         reach_end, back_start = TOUCH_PHASES
         progress = min_jerk(u / reach_end) - min_jerk((u - back_start) / (1.0 - back_start))
-        return (
-            self.right_start
-            + progress[:, None] * (self.contact - self.right_start)
-            + np.sin(np.pi * progress)[:, None] * self.bulge
-        )
+        close, wind, slide = (min_jerk((progress - a) / (b - a)) for a, b in TOUCH_STAGES)
+        h0, rho0, theta0 = self.start
+        h = (h0 + (-TOUCH_BEHIND - h0) * close) * (1.0 - slide)
+        rho = (rho0 + (TOUCH_WIND_RADIUS - rho0) * close) * (1.0 - slide) + self.contact_rho * slide
+        theta = theta0 + self.sweep * wind
+        left0 = np.broadcast_to(self.left_start, (len(progress), 3))
+        frames = np.broadcast_to(left_frame(self.left_start, self.scene), (len(progress), 3, 3))
+        points = _from_cylindrical(h, rho, theta, left0, frames)
+        # Re-anchor on the exact start (removes the round-off of the coordinate change).
+        return points - self.anchor + self.right_start
 
 
 @dataclass(frozen=True)
@@ -395,7 +433,16 @@ def build_script(
     return DemoScript(task, duration, path, warp, dev_r, trem_r, dev_l, trem_l)
 
 
-def draw_right_start(rng: np.random.Generator, variability: Variability) -> np.ndarray:
-    """The right tip's start: the nominal one plus ``U(-start_spread, start_spread)`` per axis."""
+RIGHT_SHARE = 0.5
+"""Share of a change of the initial condition taken by the right tip's start (the left tip
+takes the rest): both instruments are placed, as in the paper's experiments."""
+
+
+def draw_right_start(
+    rng: np.random.Generator, variability: Variability, initial_condition: np.ndarray
+) -> np.ndarray:
+    """The right tip's start for ``initial_condition`` (3,): ``NOMINAL_RIGHT_TIP - RIGHT_SHARE
+    (initial_condition - NOMINAL_IC)`` plus ``U(-start_spread, start_spread)`` per axis."""
     spread = variability.start_spread
-    return NOMINAL_RIGHT_TIP + rng.uniform(-spread, spread, size=3)
+    offset = RIGHT_SHARE * (np.asarray(initial_condition, dtype=float) - NOMINAL_IC)
+    return NOMINAL_RIGHT_TIP - offset + rng.uniform(-spread, spread, size=3)

@@ -14,12 +14,19 @@ The emulated surgeon (:mod:`sim.surgeon`) builds each path in a frame attached t
 shaft, so a demonstration depends smoothly (locally linearly) on its initial condition, with
 human variability (:class:`~sim.variability.Variability`) on top.
 
-Instrument geometry (:mod:`sim.scene`): each shaft is the segment from its port to its tip
-with radius ``r = scene.shaft_radius``; the instruments collide when two segments come closer
-than ``2 r``. In TOUCH AND RETURN the touch counts when the tip surfaces come within
-``TOUCH_TOLERANCE`` (tip centres within ``2 r + TOUCH_TOLERANCE``) and a plan that overshoots
-may press the tips into each other by at most ``PENETRATION_TOLERANCE`` (the surgeon's own
-touch stops a millimetre short of contact, which the slave would refuse).
+Instrument geometry (:mod:`sim.scene`): each shaft is the capsule the slave checks, from its
+tip back through its port, with radius ``r = scene.shaft_radius``; the instruments collide
+when the two axes come closer than ``2 r``. In TOUCH AND RETURN the touch counts when the tip
+surfaces come within ``TOUCH_TOLERANCE`` (1 mm) without any contact (the slave refuses a
+configuration in contact; the surgeon's own touch stops half a millimetre short), and the
+return is measured against the true start. The looping tasks need between 1.75 and 2.25
+turns around the left shaft, behind its tip (:func:`loop_depth`), without collision.
+
+The initial conditions span ``IC_NOMINAL +- IC_HALF_RANGE`` (4 cm per axis; each tip takes
+half of the change). Over that range the emulated paths follow the instruments' geometry
+(the loops turn with the left shaft; the touch winds around it from the side the right tip
+starts on), so the map from initial condition to path is non-linear over the demonstrated
+range but locally linear: :func:`affine_residual` measures both.
 """
 
 from __future__ import annotations
@@ -30,7 +37,13 @@ from typing import Any
 import numpy as np
 
 from runtime.planning import Demonstration
-from sim.scene import DEFAULT_SCENE, NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP, Scene, segment_distances
+from sim.scene import (
+    DEFAULT_SCENE,
+    NOMINAL_IC,
+    Scene,
+    segment_distances,
+    shaft_axis_distances,
+)
 from sim.surgeon import (
     LOOP_TURNS,
     LOOPING_SINGLE_ARM,
@@ -51,8 +64,8 @@ __all__ = [
     "LOOPING_SINGLE_ARM",
     "LOOPING_TWO_ARMS",
     "LOOP_TURNS",
+    "LOOP_TURNS_RANGE",
     "NOMINAL_DURATION",
-    "PENETRATION_TOLERANCE",
     "RETURN_TOLERANCE",
     "STATE_DIM",
     "TASKS",
@@ -60,9 +73,12 @@ __all__ = [
     "TOUCH_TOLERANCE",
     "DemoScript",
     "Variability",
+    "affine_residual",
     "check_task",
     "generate_demonstrations",
+    "loop_depth",
     "make_script",
+    "return_tolerance",
     "sample_initial_conditions",
     "split_states",
     "task_success",
@@ -72,17 +88,19 @@ __all__ = [
 STATE_DIM = {TOUCH_AND_RETURN: 3, LOOPING_SINGLE_ARM: 3, LOOPING_TWO_ARMS: 6}
 """Dimension D of the learned state of each task (eq. 13, 14)."""
 
-IC_NOMINAL = NOMINAL_LEFT_TIP - NOMINAL_RIGHT_TIP
+IC_NOMINAL = NOMINAL_IC
 """Nominal initial condition (m), left tip minus right tip (eq. 12)."""
-IC_HALF_RANGE = np.array([0.02, 0.02, 0.02])
+IC_HALF_RANGE = np.array([0.04, 0.04, 0.04])
 """Half-range (m) per axis of the demonstrated initial conditions around ``IC_NOMINAL``."""
 
-TOUCH_TOLERANCE = 0.003
+TOUCH_TOLERANCE = 0.001
 """Largest gap (m) between the tip surfaces at the closest approach for a touch to count."""
-PENETRATION_TOLERANCE = 0.0025
-"""Deepest (m) the instruments may press into each other in TOUCH AND RETURN."""
-RETURN_TOLERANCE = 0.02
-"""Largest distance (m) between the right tip's end and its start in TOUCH AND RETURN."""
+RETURN_TOLERANCE = 0.006
+"""Default largest distance (m) between the right tip's end and its true start in TOUCH AND
+RETURN: about the largest the emulated surgeon's own demonstrations show (their smooth
+deviation does not vanish at the end); :func:`return_tolerance` measures it on a data set."""
+LOOP_TURNS_RANGE = (1.75, 2.25)
+"""Accepted number of turns (absolute) of a double loop."""
 
 
 def check_task(task: Any) -> str:
@@ -170,7 +188,7 @@ def make_script(
     rng = _as_rng(rng)
     start_rng, script_rng = (np.random.default_rng(s) for s in rng.integers(0, 2**63 - 1, 2))
     right = (
-        draw_right_start(start_rng, variability)
+        draw_right_start(start_rng, variability, ic)
         if right_start is None
         else _vector3(right_start, "right_start")
     )
@@ -201,6 +219,12 @@ def sample_initial_conditions(
     return IC_NOMINAL + (2.0 * unit - 1.0) * IC_HALF_RANGE
 
 
+def demonstration_initial_conditions(task: str, n_demos: int, seed: int) -> np.ndarray:
+    """The initial conditions (n_demos, 3) of :func:`generate_demonstrations` for ``seed``."""
+    ic_seq = np.random.SeedSequence(int(seed)).spawn(int(n_demos) + 1)[0]
+    return sample_initial_conditions(task, int(n_demos), np.random.default_rng(ic_seq))
+
+
 def generate_demonstrations(
     task: str,
     n_demos: int = 9,
@@ -221,8 +245,8 @@ def generate_demonstrations(
     if isinstance(n_demos, bool) or not isinstance(n_demos, int | np.integer) or n_demos < 1:
         raise ValueError(f"n_demos: expected a positive integer, got {n_demos!r}")
     variability = Variability() if variability is None else variability
-    ic_seq, *demo_seqs = np.random.SeedSequence(int(seed)).spawn(n_demos + 1)
-    ics = sample_initial_conditions(task, n_demos, np.random.default_rng(ic_seq))
+    _, *demo_seqs = np.random.SeedSequence(int(seed)).spawn(n_demos + 1)
+    ics = demonstration_initial_conditions(task, n_demos, seed)
     demos = []
     for index, (ic, seq) in enumerate(zip(ics, demo_seqs, strict=True)):
         script_seq, record_seq = seq.spawn(2)
@@ -246,6 +270,101 @@ def generate_demonstrations(
             )
         )
     return demos
+
+
+def clean_paths(
+    task: str, initial_conditions: Any, n_samples: int = 200, scene: Scene = DEFAULT_SCENE
+) -> np.ndarray:
+    """The clean scripts (``Variability.none()``) of ``task`` from each initial condition.
+
+    Returns
+    -------
+    ndarray of shape (M, n_samples, D)
+        The learned state at ``n_samples`` uniform phases (a clean script has the nominal
+        duration and a uniform speed, so phase and normalised time agree).
+    """
+    ics = np.atleast_2d(np.asarray(initial_conditions, dtype=float))
+    clean = Variability.none()
+    paths = []
+    for ic in ics:
+        script = make_script(task, ic, 0, clean, scene=scene)
+        paths.append(script.states(np.linspace(0.0, script.duration, n_samples)))
+    return np.array(paths)
+
+
+def _affine_prediction(x: np.ndarray, y: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Least-squares affine map from ``x`` (M, 3) to ``y`` (M, K), evaluated at ``query`` (3,)."""
+    design = np.hstack([x, np.ones((len(x), 1))])
+    coef, *_ = np.linalg.lstsq(design, y, rcond=None)
+    return np.append(query, 1.0) @ coef
+
+
+def _path_error(predicted: np.ndarray, actual: np.ndarray) -> float:
+    """Mean over the samples of the error norm (the paper's "RMS error")."""
+    return float(np.linalg.norm(predicted - actual, axis=-1).mean())
+
+
+def affine_residual(
+    task: str,
+    n_demos: int = 9,
+    seed: int = 0,
+    *,
+    local_radius: float = 0.01,
+    n_samples: int = 200,
+    scene: Scene = DEFAULT_SCENE,
+) -> dict[str, Any]:
+    """How far from affine the map from initial condition to path is (clean scripts).
+
+    Global: for the ``n_demos`` initial conditions :func:`generate_demonstrations` draws for
+    ``seed``, each clean script is predicted by an affine fit (least squares, on the
+    initial condition) to the clean scripts of the others (leave-one-out, as the planners
+    are evaluated). Local: each of those clean scripts is predicted by an affine fit to the
+    six clean scripts at its initial condition plus and minus ``local_radius`` along each
+    axis (the second-order remainder at that scale, the error of the paper's locally
+    linear model with a kernel of that size). Errors are means over the samples of the
+    error norm (m), like the evaluation's "mean error"; without the surgeon's variability,
+    so they measure the geometry alone.
+
+    Returns
+    -------
+    dict
+        ``global_mean``, ``global_max`` (over the held-out scripts), ``local_mean``,
+        ``local_max``, ``spread`` (mean distance of the scripts from their mean, what an
+        initial-condition-blind planner faces), ``tremor`` (RMS norm of the default tremor,
+        m), ``local_radius``, ``n_demos``, ``seed``, ``global_errors`` and ``local_errors``
+        (lists, one per script).
+    """
+    check_task(task)
+    ics = demonstration_initial_conditions(task, n_demos, seed)
+    paths = clean_paths(task, ics, n_samples, scene)
+    flat = paths.reshape(len(ics), -1)
+    global_errors = []
+    for k in range(len(ics)):
+        others = np.arange(len(ics)) != k
+        predicted = _affine_prediction(ics[others], flat[others], ics[k])
+        global_errors.append(_path_error(predicted.reshape(paths.shape[1:]), paths[k]))
+    stencil = np.vstack([np.eye(3), -np.eye(3)]) * local_radius
+    local_errors = []
+    for ic, path in zip(ics, paths, strict=True):
+        around = ic + stencil
+        near = clean_paths(task, around, n_samples, scene).reshape(len(around), -1)
+        predicted = _affine_prediction(around, near, ic)
+        local_errors.append(_path_error(predicted.reshape(path.shape), path))
+    spread = float(np.linalg.norm(paths - paths.mean(axis=0), axis=-1).mean())
+    return {
+        "task": task,
+        "n_demos": int(n_demos),
+        "seed": int(seed),
+        "local_radius": float(local_radius),
+        "global_mean": float(np.mean(global_errors)),
+        "global_max": float(np.max(global_errors)),
+        "local_mean": float(np.mean(local_errors)),
+        "local_max": float(np.max(local_errors)),
+        "spread": spread,
+        "tremor": float(Variability().tremor_amplitude * np.sqrt(3.0)),
+        "global_errors": [float(e) for e in global_errors],
+        "local_errors": [float(e) for e in local_errors],
+    }
 
 
 def split_states(
@@ -304,6 +423,18 @@ def _check_tracks(right: Any, left: Any) -> tuple[np.ndarray, np.ndarray]:
     return right, left
 
 
+def _winding(right: np.ndarray, left: np.ndarray, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Angle increments (N - 1,) of the right tip around the left shaft axis, and the axial
+    position (N,) of the right tip relative to the left tip (negative behind the tip)."""
+    frames = left_frame(left, scene)
+    rel = right - left
+    h = np.einsum("ij,ij->i", rel, frames[:, 0])
+    x = np.einsum("ij,ij->i", rel, frames[:, 1])
+    y = np.einsum("ij,ij->i", rel, frames[:, 2])
+    steps = np.diff(np.arctan2(y, x))
+    return (steps + np.pi) % (2 * np.pi) - np.pi, h
+
+
 def winding_turns(right: np.ndarray, left: np.ndarray, scene: Scene = DEFAULT_SCENE) -> float:
     """Signed number of turns of the right tip around the left shaft axis.
 
@@ -315,52 +446,86 @@ def winding_turns(right: np.ndarray, left: np.ndarray, scene: Scene = DEFAULT_SC
     ----------
     right, left : ndarray of shape (N, 3)
     """
-    frames = left_frame(left, scene)
-    rel = right - left
-    x = np.einsum("ij,ij->i", rel, frames[:, 1])
-    y = np.einsum("ij,ij->i", rel, frames[:, 2])
-    steps = np.diff(np.arctan2(y, x))
-    steps = (steps + np.pi) % (2 * np.pi) - np.pi
+    steps, _ = _winding(right, left, scene)
     return float(steps.sum() / (2 * np.pi))
 
 
+def loop_depth(right: np.ndarray, left: np.ndarray, scene: Scene = DEFAULT_SCENE) -> float:
+    """Axial position (m) of the centre of the loops relative to the left tip.
+
+    The mean of the right tip's position along the left shaft axis (from the left tip,
+    positive in front of it, negative towards the port), weighted by how much the tip winds
+    around the axis at each sample: where the loops are. A loop around the shaft has it
+    between ``-insertion`` (the port) and 0 (the tip); a loop in front of the tip, around
+    nothing, has it positive. NaN when the tip does not wind at all.
+
+    Parameters
+    ----------
+    right, left : ndarray of shape (N, 3)
+    """
+    steps, h = _winding(right, left, scene)
+    weight = np.abs(steps)
+    total = float(weight.sum())
+    if total == 0.0:
+        return float("nan")
+    return float(weight @ (0.5 * (h[1:] + h[:-1])) / total)
+
+
 def task_success(
-    task: str, right: Any, left: Any, scene: Scene = DEFAULT_SCENE
+    task: str,
+    right: Any,
+    left: Any,
+    scene: Scene = DEFAULT_SCENE,
+    *,
+    right_start: Any = None,
+    return_tolerance: float = RETURN_TOLERANCE,
 ) -> dict[str, float | bool]:
     """Did a trajectory achieve ``task``? Vectorised over the samples.
+
+    The same function judges a plan (``lfd eval``) and an execution on the slave's measured
+    tips.
 
     Parameters
     ----------
     task : str
     right : array-like of shape (N, 3)
-        Right tip positions.
+        Right tip positions (planned or measured).
     left : array-like of shape (N, 3) or (3,)
         Left tip positions, or the static left tip.
     scene : Scene
+    right_start : array-like of shape (3,), optional
+        The true start of the right tip (where it was when the task began); by default
+        ``right[0]``. A plan's first sample is only the planner's estimate of it.
+    return_tolerance : float
+        Largest accepted ``return_distance`` (m), e.g. :func:`return_tolerance` of the
+        demonstrations.
 
     Returns
     -------
     dict
-        ``success`` (bool); ``min_distance`` (m, smallest distance between the two
-        instruments: shaft segments port to tip, which includes tip-to-shaft);
+        ``success`` (bool); ``min_distance`` (m, smallest distance between the axes of the two
+        shafts, the capsules the slave checks: tip to back through the port);
         ``tip_clearance`` (m, smallest distance from the right tip to the left shaft);
         ``collision`` (bool, ``min_distance < 2 r``); for touch_and_return ``touch_distance``
-        (m, closest approach of the tips), ``touch_gap`` (``touch_distance - 2 r``; negative
-        when pressing), ``penetration`` (m, ``max(0, 2 r - min_distance)``),
-        ``return_distance`` (m, right end to right start); for the looping tasks ``turns``
-        (float, :func:`winding_turns`).
+        (m, closest approach of the tip centres), ``touch_gap`` (``touch_distance - 2 r``),
+        ``penetration`` (m, ``max(0, 2 r - min_distance)``), ``return_distance`` (m, right
+        end to the true right start); for the looping tasks ``turns`` (float,
+        :func:`winding_turns`), ``loop_depth`` (m, :func:`loop_depth`) and ``insertion`` (m,
+        the left shaft's mean length from port to tip).
 
     Notes
     -----
-    Success for touch_and_return: ``touch_gap <= TOUCH_TOLERANCE``,
-    ``penetration <= PENETRATION_TOLERANCE`` and ``return_distance <= RETURN_TOLERANCE``
-    (contact, hence ``collision``, is expected).
-    For the looping tasks: ``round(|turns|) == LOOP_TURNS`` and no collision.
+    Success for touch_and_return: ``touch_gap <= TOUCH_TOLERANCE`` (contact reached within
+    1 mm), ``penetration == 0`` (no contact at all: the slave refuses it) and
+    ``return_distance <= return_tolerance``.
+    For the looping tasks: ``|turns|`` within ``LOOP_TURNS_RANGE``, the loops around the
+    shaft behind its tip (``-insertion < loop_depth < 0``) and no collision.
     """
     check_task(task)
     right, left = _check_tracks(right, left)
+    start = right[0] if right_start is None else _vector3(right_start, "right_start")
     contact = 2.0 * scene.shaft_radius
-    shaft_gap = segment_distances(scene.port("right"), right, scene.port("left"), left)
+    shaft_gap = shaft_axis_distances(right, left, scene)
     tip_gap = segment_distances(right, right, scene.port("left"), left)
     min_distance = float(shaft_gap.min())
     result: dict[str, float | bool] = {
@@ -371,7 +536,7 @@ def task_success(
     if task == TOUCH_AND_RETURN:
         touch = float(np.linalg.norm(right - left, axis=1).min())
         penetration = max(0.0, contact - min_distance)
-        back = float(np.linalg.norm(right[-1] - right[0]))
+        back = float(np.linalg.norm(right[-1] - start))
         result |= {
             "touch_distance": touch,
             "touch_gap": touch - contact,
@@ -379,15 +544,26 @@ def task_success(
             "return_distance": back,
         }
         result["success"] = bool(
-            touch - contact <= TOUCH_TOLERANCE
-            and penetration <= PENETRATION_TOLERANCE
-            and back <= RETURN_TOLERANCE
+            touch - contact <= TOUCH_TOLERANCE and penetration == 0.0 and back <= return_tolerance
         )
     else:
         turns = winding_turns(right, left, scene)
-        result["turns"] = turns
-        result["success"] = bool(round(abs(turns)) == LOOP_TURNS and not result["collision"])
+        depth = loop_depth(right, left, scene)
+        insertion = float(np.linalg.norm(left - scene.port("left"), axis=1).mean())
+        low, high = LOOP_TURNS_RANGE
+        result |= {"turns": turns, "loop_depth": depth, "insertion": insertion}
+        result["success"] = bool(
+            low <= abs(turns) <= high and -insertion < depth < 0.0 and not result["collision"]
+        )
     return dict(sorted(result.items()))
+
+
+def return_tolerance(demos: Sequence[Demonstration]) -> float:
+    """The demonstrations' own spread of the return: the largest distance (m) between the
+    right tip's end and its start over ``demos`` (each ``states[:, :3]`` the right tip)."""
+    if not demos:
+        raise ValueError("return_tolerance: no demonstrations")
+    return max(float(np.linalg.norm(d.states[-1, :3] - d.states[0, :3])) for d in demos)
 
 
 def demonstration_success(task: str, demo: Demonstration, scene: Scene = DEFAULT_SCENE) -> dict:

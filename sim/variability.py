@@ -49,11 +49,12 @@ class Variability:
     tremor_band : tuple of 2 floats
         Frequency band (Hz) of the tremor components.
     start_spread : float
-        Half-range (m) per axis of the right tip's start around the nominal one. The
-        default, 1 mm, is the repeatability of returning the right instrument to its home
-        pose: the right start is not part of the initial condition of eq. 12, so the
-        learned model cannot explain its variation and every millimetre of it shows up as
-        a millimetre of error at the touch.
+        Half-range (m) per axis of the right tip's start around the one its initial
+        condition sets (:func:`sim.surgeon.draw_right_start`). The default, 0.2 mm, is the
+        repeatability of placing the instrument: this part of the start is not in the
+        initial condition of eq. 12, so the learned model cannot explain it and every
+        millimetre of it shows up as a millimetre of error at the touch, whose target is
+        1 mm wide (:data:`sim.tasks.TOUCH_TOLERANCE`).
     sample_rate : float
         Nominal sample rate (Hz) of the recording.
     sample_rate_spread : float
@@ -68,7 +69,7 @@ class Variability:
     spatial_deviation: float = 0.0015
     tremor_amplitude: float = 0.00005
     tremor_band: tuple[float, float] = (8.0, 12.0)
-    start_spread: float = 0.001
+    start_spread: float = 0.0002
     sample_rate: float = 100.0
     sample_rate_spread: float = 0.1
     timestamp_jitter: float = 0.05

@@ -9,21 +9,24 @@ import pytest
 
 from runtime.planning import Demonstration
 from sim.scene import DEFAULT_SCENE, NOMINAL_RIGHT_TIP
-from sim.surgeon import LOOP_BEHIND, LOOP_RADIUS, left_frame
+from sim.surgeon import LOOP_BEHIND, LOOP_RADIUS, RIGHT_SHARE, left_frame
 from sim.tasks import (
     IC_HALF_RANGE,
     IC_NOMINAL,
     LOOP_TURNS,
+    LOOP_TURNS_RANGE,
     NOMINAL_DURATION,
-    PENETRATION_TOLERANCE,
     RETURN_TOLERANCE,
     STATE_DIM,
     TASKS,
     TOUCH_TOLERANCE,
     Variability,
+    affine_residual,
     demonstration_success,
     generate_demonstrations,
+    loop_depth,
     make_script,
+    return_tolerance,
     sample_initial_conditions,
     split_states,
     success_rate,
@@ -59,11 +62,14 @@ def test_every_generated_demonstration_succeeds_with_margin(task, demos):
         name = demo.metadata["name"]
         assert result["success"], (name, result)
         if task == "touch_and_return":
-            assert result["touch_gap"] <= TOUCH_TOLERANCE - 0.002, (name, result)
-            assert result["penetration"] <= PENETRATION_TOLERANCE - 0.001, (name, result)
-            assert result["return_distance"] <= RETURN_TOLERANCE / 2, (name, result)
+            # The touch stops half a millimetre short: inside the 1 mm window, never in contact.
+            assert 0.0002 <= result["touch_gap"] <= TOUCH_TOLERANCE - 0.0003, (name, result)
+            assert result["min_distance"] >= CONTACT + 0.0002, (name, result)
+            assert result["penetration"] == 0.0 and not result["collision"]
+            assert result["return_distance"] <= RETURN_TOLERANCE, (name, result)
         else:
-            assert abs(result["turns"] - LOOP_TURNS) < 0.25, (name, result)
+            assert abs(abs(result["turns"]) - LOOP_TURNS) < 0.15, (name, result)
+            assert -result["insertion"] + 0.02 < result["loop_depth"] < -0.005, (name, result)
             assert result["min_distance"] >= CONTACT + 0.005, (name, result)
             assert not result["collision"]
 
@@ -111,7 +117,8 @@ def test_initial_conditions_cover_the_range_and_right_start_varies_a_few_mm(demo
     span = ics.max(axis=0) - ics.min(axis=0)
     assert (span > 1.5 * IC_HALF_RANGE).all()  # the demonstrations cover most of +-range
     starts = np.array([d.metadata["right_tip_start"] for d in demos["touch_and_return"]])
-    offset = np.abs(starts - NOMINAL_RIGHT_TIP)
+    # The right tip takes RIGHT_SHARE of the change of the initial condition, plus a spread.
+    offset = np.abs(starts - (NOMINAL_RIGHT_TIP - RIGHT_SHARE * (ics - IC_NOMINAL)))
     assert offset.max() <= Variability().start_spread + 1e-12
     assert offset.max() > 0.5 * Variability().start_spread
 
@@ -135,7 +142,7 @@ def test_touch_passes_the_same_area_in_opposite_directions():
 
 def test_the_path_adapts_to_the_initial_condition():
     """The loops follow the left shaft: shifting the left tip shifts the loop with it."""
-    shift = np.array([0.0, 0.01, 0.0])
+    shift = np.array([0.0, 0.02, 0.0])  # the left tip moves by (1 - RIGHT_SHARE) of it
     centres = []
     for ic in (IC_NOMINAL, IC_NOMINAL + shift):
         script = make_script("looping_single_arm", ic, 0, Variability.none())
@@ -147,9 +154,9 @@ def test_the_path_adapts_to_the_initial_condition():
         radial = np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1)
         assert (np.abs(radial - LOOP_RADIUS) < 0.01).all()  # around the shaft it sees
         assert ((rel @ axis) < 0).all()  # behind the left tip
-    # The shaft pivots about its port, so the loop moves a bit less than the tip.
+    # The shaft pivots about its port, so the loop moves a bit less than the left tip.
     moved = centres[1] - centres[0]
-    assert np.linalg.norm(moved - 0.9 * shift) < 0.002, moved
+    assert np.linalg.norm(moved - 0.9 * (1 - RIGHT_SHARE) * shift) < 0.002, moved
 
 
 def test_determinism_by_seed():
@@ -165,25 +172,57 @@ def test_determinism_by_seed():
 
 
 # -- success detection ---------------------------------------------------------------------
-def circle_around_left_shaft(turns: float, radius: float = LOOP_RADIUS, n: int = 600):
-    """Right tip going ``turns`` times around the static nominal left shaft, behind its tip."""
+def circle_around_left_shaft(
+    turns: float, radius: float = LOOP_RADIUS, n: int = 600, behind: float = LOOP_BEHIND
+):
+    """Right tip going ``turns`` times around the static nominal left shaft's axis, centred
+    ``behind`` (m) behind its tip (negative: in front of it)."""
     left = NOMINAL_RIGHT_TIP + IC_NOMINAL
     axis, up, side = left_frame(left)
     phi = np.linspace(0.0, 2 * np.pi * turns, n)
-    centre = left - LOOP_BEHIND * axis
+    centre = left - behind * axis
     right = centre + radius * (np.cos(phi)[:, None] * up + np.sin(phi)[:, None] * side)
     return right, left
 
 
 @pytest.mark.parametrize("task", LOOPING)
 def test_loop_count_is_detected(task):
-    for turns, success in ((1.0, False), (2.0, True), (3.0, False)):
+    low, high = LOOP_TURNS_RANGE
+    for turns, success in ((1.0, False), (1.6, False), (1.8, True), (2.0, True), (2.2, True),
+                           (2.4, False), (3.0, False)):  # fmt: skip
         right, left = circle_around_left_shaft(turns)
         result = task_success(task, right, left)
         assert result["turns"] == pytest.approx(turns, abs=1e-6)
         assert result["success"] is success, (turns, result)
+        assert (low <= turns <= high) is success
     right, left = circle_around_left_shaft(2.0)
     assert task_success(task, right[::-1], left)["turns"] == pytest.approx(-2.0, abs=1e-6)
+    assert task_success(task, right[::-1], left)["success"]
+
+
+@pytest.mark.parametrize("task", LOOPING)
+def test_a_loop_in_front_of_the_tip_fails(task):
+    """Two turns around the left shaft's axis line, but in front of its tip: around nothing."""
+    for behind, success in ((LOOP_BEHIND, True), (-0.03, False), (-0.05, False)):
+        right, left = circle_around_left_shaft(2.0, behind=behind)
+        result = task_success(task, right, left)
+        assert result["turns"] == pytest.approx(2.0, abs=1e-6)
+        assert result["loop_depth"] == pytest.approx(-behind, abs=1e-6)
+        assert not result["collision"]
+        assert result["success"] is success, (behind, result)
+
+
+def test_a_loop_behind_the_port_fails():
+    right, left = circle_around_left_shaft(2.0, behind=0.2)  # the shaft is about 0.13 m long
+    result = task_success("looping_single_arm", right, left)
+    assert result["loop_depth"] < -result["insertion"] and not result["success"]
+
+
+def test_loop_depth_is_nan_without_winding():
+    left = NOMINAL_RIGHT_TIP + IC_NOMINAL
+    still = np.tile(left + np.array([0.0, 0.0, 0.02]), (5, 1))
+    assert np.isnan(loop_depth(still, np.broadcast_to(left, still.shape)))
+    assert not task_success("looping_single_arm", still, left)["success"]
 
 
 def test_single_loop_demonstration_fails():
@@ -221,7 +260,8 @@ def test_crossing_shafts_are_a_collision_even_with_the_tip_clear():
 
 
 def touch_track(stop: float, back: float = 1.0, n: int = 400):
-    """Right tip reaching towards the left tip up to tip distance ``stop``, then returning."""
+    """Right tip reaching towards the left tip up to tip distance ``stop``, then returning
+    (``back``: the fraction of the way back it goes)."""
     right0 = NOMINAL_RIGHT_TIP
     left = right0 + IC_NOMINAL
     direction = (right0 - left) / np.linalg.norm(right0 - left)
@@ -232,18 +272,88 @@ def touch_track(stop: float, back: float = 1.0, n: int = 400):
     return right, left
 
 
-def test_touch_success_detection():
-    good = task_success("touch_and_return", *touch_track(CONTACT - 0.0005))
-    assert good["success"] and good["collision"]  # contact is the goal of this task
-    assert good["touch_distance"] == pytest.approx(CONTACT - 0.0005, abs=1e-5)
-    missed = task_success("touch_and_return", *touch_track(CONTACT + TOUCH_TOLERANCE + 0.002))
-    assert not missed["success"] and missed["touch_gap"] > TOUCH_TOLERANCE
-    pressed = task_success(
-        "touch_and_return", *touch_track(CONTACT - PENETRATION_TOLERANCE - 0.001)
+def test_touch_within_a_millimetre_without_contact_succeeds():
+    for gap in (0.0001, 0.0005, TOUCH_TOLERANCE - 0.0001):
+        result = task_success("touch_and_return", *touch_track(CONTACT + gap))
+        assert result["success"] and not result["collision"], (gap, result)
+        assert result["touch_gap"] == pytest.approx(gap, abs=1e-5)
+        assert result["penetration"] == 0.0
+
+
+def test_touch_missed_by_more_than_a_millimetre_fails():
+    result = task_success("touch_and_return", *touch_track(CONTACT + TOUCH_TOLERANCE + 0.0005))
+    assert not result["success"] and result["touch_gap"] > TOUCH_TOLERANCE
+
+
+@pytest.mark.parametrize("depth", [0.0005, 0.00005])
+def test_any_penetration_fails(depth):
+    result = task_success("touch_and_return", *touch_track(CONTACT - depth))
+    assert not result["success"] and result["collision"]
+    assert result["penetration"] == pytest.approx(depth, abs=1e-5)
+
+
+def test_return_is_measured_against_the_true_start():
+    right, left = touch_track(CONTACT + 0.0005)
+    assert task_success("touch_and_return", right, left)["success"]
+    # A plan that comes back to its own start, which is 1 cm off the true start.
+    true_start = right[0] + np.array([0.0, 0.01, 0.0])
+    off = task_success("touch_and_return", right, left, right_start=true_start)
+    assert not off["success"] and off["return_distance"] == pytest.approx(0.01, abs=1e-9)
+    # Stopping 1 cm short of the start on the way back fails too.
+    direction = (right[0] - left) / np.linalg.norm(right[0] - left)
+    stop = CONTACT + 0.0005
+    back = 1.0 - 0.01 / (np.linalg.norm(right[0] - left) - stop)
+    short = task_success("touch_and_return", *touch_track(stop, back=back))
+    assert short["return_distance"] == pytest.approx(0.01, abs=1e-6) and not short["success"]
+    assert direction.shape == (3,)
+    # The tolerance is a parameter: the demonstrations' own spread (return_tolerance).
+    loose = task_success(
+        "touch_and_return", right, left, right_start=true_start, return_tolerance=0.011
     )
-    assert not pressed["success"] and pressed["penetration"] > PENETRATION_TOLERANCE
-    stayed = task_success("touch_and_return", *touch_track(CONTACT, back=0.2))
-    assert not stayed["success"] and stayed["return_distance"] > RETURN_TOLERANCE
+    assert loose["success"]
+
+
+def test_return_tolerance_is_the_demonstrations_largest_return(demos):
+    touch = demos["touch_and_return"][:9]
+    tol = return_tolerance(touch)
+    returns = [np.linalg.norm(d.states[-1] - d.states[0]) for d in touch]
+    assert tol == pytest.approx(max(returns))
+    assert 0.0005 < tol <= RETURN_TOLERANCE  # a few millimetres, less than 1 cm
+    with pytest.raises(ValueError, match="no demonstrations"):
+        return_tolerance([])
+
+
+# -- a surgeon that needs a local model ----------------------------------------------------
+@pytest.mark.parametrize(
+    ("task", "least_global"),
+    [("touch_and_return", 0.0003), ("looping_single_arm", 0.002), ("looping_two_arms", 0.002)],
+)
+def test_a_global_affine_fit_leaves_a_residual_a_local_one_does_not(task, least_global):
+    """Clean scripts (no variability): leave-one-out affine fit over the 9 demonstrated
+    initial conditions against an affine fit over a 1 cm neighbourhood of each."""
+    for seed in (0, 1):
+        r = affine_residual(task, 9, seed, local_radius=0.01)
+        assert r["global_mean"] > least_global, r
+        assert r["global_mean"] > 3 * r["tremor"], r  # more than the tremor
+        assert r["local_mean"] < r["global_mean"] / 10, r  # locally linear
+        assert r["local_max"] < 0.001, r
+        assert r["spread"] > 0.01, r  # the initial condition matters: cm-scale spread
+        assert len(r["global_errors"]) == len(r["local_errors"]) == 9
+
+
+def test_affine_residual_of_an_affine_map_is_zero():
+    """A path that is exactly affine in the initial condition leaves no residual: the test
+    above measures the surgeon, not the fit."""
+    from sim import tasks
+
+    ics = tasks.demonstration_initial_conditions("touch_and_return", 9, 0)
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(3, 30)), rng.normal(size=30)
+    y = ics @ a + b
+    for k in range(9):
+        others = np.arange(9) != k
+        predicted = tasks._affine_prediction(ics[others], y[others], ics[k])
+        np.testing.assert_allclose(predicted, y[k], atol=1e-10)
 
 
 def test_static_left_tip_may_be_given_as_one_point():
@@ -313,7 +423,9 @@ def test_script_accepts_a_given_right_start_and_rejects_bad_starts():
     np.testing.assert_array_equal(script.right_start, start)
     np.testing.assert_allclose(script.left_start, start + IC_NOMINAL)
     with pytest.raises(ValueError, match=r"left tip .* outside the workspace"):
-        make_script("touch_and_return", [-0.3, 0.0, 0.0], 0)
+        make_script("touch_and_return", [-0.3, 0.0, 0.0], 0, right_start=NOMINAL_RIGHT_TIP)
+    with pytest.raises(ValueError, match=r"right tip .* outside the workspace"):
+        make_script("touch_and_return", [-0.3, 0.0, 0.0], 0)  # the right tip takes half
     with pytest.raises(ValueError, match=r"initial_condition: expected shape \(3,\)"):
         make_script("touch_and_return", [0.1, 0.2], 0)
     with pytest.raises(ValueError, match="NaN"):
