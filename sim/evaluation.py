@@ -242,6 +242,22 @@ def letters_table(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def residual_table(residuals: dict[str, Any]) -> str:
+    """A markdown table of :func:`sim.tasks.affine_residual` per task (millimetres)."""
+    lines = [
+        "| task | global affine fit, LOO (mm) | max (mm) | local fit, 1 cm (mm) | spread (mm) "
+        "| tremor (mm) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for task, r in residuals.items():
+        lines.append(
+            f"| {task} | {_fmt(r['global_mean'], 1e3)} | {_fmt(r['global_max'], 1e3)} "
+            f"| {_fmt(r['local_mean'], 1e3, 3)} | {_fmt(r['spread'], 1e3, 1)} "
+            f"| {_fmt(r['tremor'], 1e3, 3)} |"
+        )
+    return "\n".join(lines)
+
+
 def write_report(out: Path, payload: dict[str, Any], figures: list[Path]) -> Path:
     """Write ``report.md`` with both tables and links to the figures."""
     parts = [
@@ -256,6 +272,16 @@ def write_report(out: Path, payload: dict[str, Any], figures: list[Path]) -> Pat
         task_table(payload["tasks"]),
         "",
     ]
+    if payload.get("affine_residual"):
+        parts += [
+            "## How far from affine the surgeon is (clean scripts)",
+            "",
+            "Leave-one-out affine fit of each clean script on the initial conditions of the "
+            "others, against an affine fit over a 1 cm neighbourhood (sim.tasks.affine_residual).",
+            "",
+            residual_table(payload["affine_residual"]),
+            "",
+        ]
     if payload.get("letters"):
         parts += [
             "## Real human demonstrations (letters2d, tablet units)",
@@ -322,8 +348,14 @@ def run(args: argparse.Namespace) -> int:
         if letters_dir
         else {}
     )
+    residuals = {}
+    if not args.sessions:
+        from sim.tasks import affine_residual
+
+        residuals = {task: affine_residual(task, args.n_demos, args.seed) for task in datasets}
     payload = {
         "source": source,
+        "affine_residual": residuals,
         "n_demos": {task: len(demos) for task, demos in datasets.items()},
         "seed": args.seed,
         "planners": planners,
@@ -334,6 +366,9 @@ def run(args: argparse.Namespace) -> int:
         "wall_s": time.perf_counter() - started,
     }
     print(task_table(results))
+    if residuals:
+        print()
+        print(residual_table(residuals))
     if letters:
         print()
         print(letters_table(letters))

@@ -36,7 +36,7 @@ LOOPING_SINGLE_ARM = "looping_single_arm"
 LOOPING_TWO_ARMS = "looping_two_arms"
 TASKS = (TOUCH_AND_RETURN, LOOPING_SINGLE_ARM, LOOPING_TWO_ARMS)
 
-NOMINAL_DURATION = {TOUCH_AND_RETURN: 4.0, LOOPING_SINGLE_ARM: 8.0, LOOPING_TWO_ARMS: 8.0}
+NOMINAL_DURATION = {TOUCH_AND_RETURN: 10.0, LOOPING_SINGLE_ARM: 8.0, LOOPING_TWO_ARMS: 8.0}
 """Duration (s) of the clean script of each task."""
 
 # TOUCH AND RETURN geometry, in the left-shaft frame at the left tip.
@@ -58,7 +58,7 @@ TOUCH_WIND_RADIUS = 0.02
 """Distance (m) from the left shaft's axis at which the right tip winds around it."""
 TOUCH_BEHIND = 0.04
 """How far (m) behind the left tip, along its shaft, the right tip winds around the shaft."""
-TOUCH_STAGES = ((0.0, 0.45), (0.05, 0.6), (0.45, 1.0))
+TOUCH_STAGES = ((0.0, 0.6), (0.05, 0.65), (0.5, 1.0))
 """Parts of the reach (its progress from 0 to 1) over which the right tip closes in to
 ``TOUCH_WIND_RADIUS`` from the left shaft ``TOUCH_BEHIND`` behind its tip, winds around the
 shaft to ``TOUCH_SIDE``, and slides forward along the shaft onto the jaw at a shallow angle

@@ -26,7 +26,7 @@ from sim.emulator import (
     path_clearance,
     plan_placement,
 )
-from sim.scene import NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP
+from sim.scene import DEFAULT_SCENE, NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP
 from sim.tasks import TASKS, Variability, generate_demonstrations
 
 DT = 1.0 / 200.0
@@ -125,9 +125,12 @@ def test_clear_placement_is_direct_and_respects_the_speed() -> None:
 
 def test_placement_through_the_other_shaft_takes_a_detour() -> None:
     # The right tip would cross the left shaft (which runs from (-0.16, 0, 0.03) to the left
-    # tip) moving straight from y = +2 cm to y = -2 cm.
-    r0, r1 = np.array([-0.08, 0.02, 0.005]), np.array([-0.08, -0.02, 0.005])
+    # tip) moving straight from y = +2 cm to y = -2 cm through the shaft's axis at x = -0.08.
     left = NOMINAL_LEFT_TIP
+    port = DEFAULT_SCENE.port("left")
+    on_axis = port + (-0.08 - port[0]) / (left[0] - port[0]) * (left - port)
+    side = np.array([0.0, 0.02, 0.0])
+    r0, r1 = on_axis + side, on_axis - side
     direct = path_clearance(_legs([(r0, left), (r1, left)], 1.0, 0.1))
     assert direct < 0.0
     path = plan_placement((r0, left), (r1, left), clearance=0.002)
