@@ -58,12 +58,13 @@ TOUCH_WIND_RADIUS = 0.02
 """Distance (m) from the left shaft's axis at which the right tip winds around it."""
 TOUCH_BEHIND = 0.04
 """How far (m) behind the left tip, along its shaft, the right tip winds around the shaft."""
-TOUCH_STAGES = ((0.0, 0.6), (0.05, 0.65), (0.5, 1.0))
+TOUCH_STAGES = ((0.0, 0.6), (0.05, 0.65), (0.5, 1.0), (0.5, 1.0))
 """Parts of the reach (its progress from 0 to 1) over which the right tip closes in to
 ``TOUCH_WIND_RADIUS`` from the left shaft ``TOUCH_BEHIND`` behind its tip, winds around the
-shaft to ``TOUCH_SIDE``, and slides forward along the shaft onto the jaw at a shallow angle
-(so a plan that runs early or late along the slide neither misses nor presses the tip);
-minimum-jerk each."""
+shaft to ``TOUCH_SIDE``, comes down to the contact distance from the shaft's axis, and
+slides forward along the shaft to the tip's level (minimum-jerk each). Coming down while
+sliding, the tip meets the jaw at a shallow angle (about 20 degrees) and slowing down, so a
+plan that runs a little early or late there neither misses nor presses much."""
 TOUCH_PHASES = (0.45, 0.55)
 """Phases at which the touch starts and ends (the tip dwells at the contact in between)."""
 TOUCH_STEADY = (0.35, 0.65)
@@ -187,9 +188,10 @@ class TouchPath:
 
     In the left-shaft frame at the (static) left tip the right tip's cylindrical coordinates
     go from those of its start ``(h0, rho0, theta0)`` to those of the contact ``(0, 2 r +
-    TOUCH_STANDOFF, TOUCH_SIDE)`` in three overlapping stages (``TOUCH_STAGES``): close in to
-    ``TOUCH_WIND_RADIUS`` from the shaft, wind around it to the touched side while moving
-    along it to the tip's level, push radially onto the jaw's face. The progress is
+    TOUCH_STANDOFF, TOUCH_SIDE)`` in overlapping stages (``TOUCH_STAGES``): close in to
+    ``TOUCH_WIND_RADIUS`` from the shaft ``TOUCH_BEHIND`` behind its tip, wind around it to
+    the touched side, come down to the contact distance and slide along the shaft onto the
+    jaw. The progress is
     ``min_jerk(u / 0.45) - min_jerk((u - 0.55) / 0.45)``: the return retraces the reach. The
     angle swept, ``TOUCH_SIDE - theta0``, depends on where the right tip starts around the
     left shaft, so the path is a non-linear (but smooth) function of the initial condition.
@@ -224,10 +226,11 @@ class TouchPath:
     def right(self, u: np.ndarray, left: np.ndarray) -> np.ndarray:
         reach_end, back_start = TOUCH_PHASES
         progress = min_jerk(u / reach_end) - min_jerk((u - back_start) / (1.0 - back_start))
-        close, wind, slide = (min_jerk((progress - a) / (b - a)) for a, b in TOUCH_STAGES)
+        close, wind, descend, slide = (min_jerk((progress - a) / (b - a)) for a, b in TOUCH_STAGES)
         h0, rho0, theta0 = self.start
         h = (h0 + (-TOUCH_BEHIND - h0) * close) * (1.0 - slide)
-        rho = (rho0 + (TOUCH_WIND_RADIUS - rho0) * close) * (1.0 - slide) + self.contact_rho * slide
+        rho = (rho0 + (TOUCH_WIND_RADIUS - rho0) * close) * (1.0 - descend)
+        rho = rho + self.contact_rho * descend
         theta = theta0 + self.sweep * wind
         left0 = np.broadcast_to(self.left_start, (len(progress), 3))
         frames = np.broadcast_to(left_frame(self.left_start, self.scene), (len(progress), 3, 3))

@@ -15,6 +15,8 @@ import pytest
 from node_procs import run_lfd
 
 from runtime.planning import Planner
+from sim.scene import NOMINAL_IC, NOMINAL_RIGHT_TIP
+from sim.surgeon import RIGHT_SHARE
 
 
 @pytest.fixture(scope="module")
@@ -58,8 +60,9 @@ def test_learn_from_the_recordings_and_plan(recorded: Path, tmp_path: Path) -> N
     ics = np.asarray(planner.initial_conditions_)
     traj = planner.plan(ics.mean(axis=0))  # between the two recorded conditions
     assert traj.states.shape == (200, 3) and np.isfinite(traj.states).all()
-    # the slave's measured right tip started near the scene's nominal start
-    np.testing.assert_allclose(traj.states[0], [0.04, 0.0, 0.02], atol=0.005)
+    # the slave's measured right tip started where the surgeon places it for that condition
+    expected = NOMINAL_RIGHT_TIP - RIGHT_SHARE * (ics.mean(axis=0) - NOMINAL_IC)
+    np.testing.assert_allclose(traj.states[0], expected, atol=0.005)
 
 
 def test_learn_on_a_folder_without_recordings_is_a_clear_error(tmp_path: Path) -> None:
