@@ -423,16 +423,19 @@ def _check_tracks(right: Any, left: Any) -> tuple[np.ndarray, np.ndarray]:
     return right, left
 
 
-def _winding(right: np.ndarray, left: np.ndarray, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """Angle increments (N - 1,) of the right tip around the left shaft axis, and the axial
-    position (N,) of the right tip relative to the left tip (negative behind the tip)."""
+def _winding(
+    right: np.ndarray, left: np.ndarray, scene: Scene
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Angle increments (N - 1,) of the right tip around the left shaft axis, its axial
+    position (N,) relative to the left tip (negative behind the tip) and its distance (N,)
+    from the axis."""
     frames = left_frame(left, scene)
     rel = right - left
     h = np.einsum("ij,ij->i", rel, frames[:, 0])
     x = np.einsum("ij,ij->i", rel, frames[:, 1])
     y = np.einsum("ij,ij->i", rel, frames[:, 2])
     steps = np.diff(np.arctan2(y, x))
-    return (steps + np.pi) % (2 * np.pi) - np.pi, h
+    return (steps + np.pi) % (2 * np.pi) - np.pi, h, np.hypot(x, y)
 
 
 def winding_turns(right: np.ndarray, left: np.ndarray, scene: Scene = DEFAULT_SCENE) -> float:
@@ -446,29 +449,35 @@ def winding_turns(right: np.ndarray, left: np.ndarray, scene: Scene = DEFAULT_SC
     ----------
     right, left : ndarray of shape (N, 3)
     """
-    steps, _ = _winding(right, left, scene)
+    steps, _, _ = _winding(right, left, scene)
     return float(steps.sum() / (2 * np.pi))
 
 
 def loop_depth(right: np.ndarray, left: np.ndarray, scene: Scene = DEFAULT_SCENE) -> float:
     """Axial position (m) of the centre of the loops relative to the left tip.
 
-    The mean of the right tip's position along the left shaft axis (from the left tip,
-    positive in front of it, negative towards the port), weighted by how much the tip winds
-    around the axis at each sample: where the loops are. A loop around the shaft has it
-    between ``-insertion`` (the port) and 0 (the tip); a loop in front of the tip, around
-    nothing, has it positive. NaN when the tip does not wind at all.
+    The median of the right tip's position along the left shaft axis (from the left tip,
+    positive in front of it, negative towards the port), weighted by the length of the arc
+    it winds around the axis at each sample (distance from the axis times the angle): where
+    the loops are (the centre of a loop, even a tilted one off the axis). A loop around the
+    shaft has it between ``-insertion`` (the port) and 0 (the tip); a loop in front of the
+    tip, around nothing, has it positive. NaN when the tip does not wind at all.
 
     Parameters
     ----------
     right, left : ndarray of shape (N, 3)
     """
-    steps, h = _winding(right, left, scene)
-    weight = np.abs(steps)
+    steps, h, rho = _winding(right, left, scene)
+    weight = np.abs(steps) * 0.5 * (rho[1:] + rho[:-1])
     total = float(weight.sum())
     if total == 0.0:
         return float("nan")
-    return float(weight @ (0.5 * (h[1:] + h[:-1])) / total)
+    # A weighted median: the approach and the exit, which wind a little far from the
+    # loops, do not move it.
+    mid = 0.5 * (h[1:] + h[:-1])
+    order = np.argsort(mid)
+    cumulative = np.cumsum(weight[order])
+    return float(mid[order][np.searchsorted(cumulative, 0.5 * total)])
 
 
 def task_success(
