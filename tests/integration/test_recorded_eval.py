@@ -3,8 +3,9 @@ the generated demonstrations.
 
 ``lfd record`` of 9 demonstrations per task (real time, real processes), then ``lfd eval
 --sessions`` on the recordings: ``dtw_lwr`` succeeds as it does on the generated
-demonstrations (every looping trial, at least 6 of 9 touches). About six minutes: behind the ``slow`` marker
-(``.venv/bin/pytest -m slow tests/integration/test_recorded_eval.py``); the default run
+demonstrations (every looping trial, at least 6 of 9 touches). About six minutes: behind
+the ``slow`` marker (``.venv/bin/pytest -m slow tests/integration/test_recorded_eval.py``);
+the default run
 records two short demonstrations instead (``test_record_learn.py``).
 """
 
