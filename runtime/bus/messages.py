@@ -1,18 +1,22 @@
 """Every message type on the bus, its msgpack wire format and its validation.
 
-A message is a frozen dataclass with a class constant ``KIND``. It validates and normalises
-its fields when it is built (vectors become tuples of floats, trajectories read-only float64
-arrays), so a message that exists is valid and :func:`encode` only packs it.
+A message is a frozen, keyword-only :class:`msgspec.Struct` with a class constant ``KIND``.
+Its field types carry every constraint (``Literal`` sets, fixed-length tuples, bounds and
+patterns via :class:`msgspec.Meta`), so msgspec checks a payload in C while it decodes it,
+with one cached typed decoder per kind. Building a message from keywords validates it by
+the same types (vectors become tuples of floats, numpy scalars Python ones, trajectories
+read-only float64 arrays), so a message that exists is valid and :func:`encode` only packs it.
 
 Wire format (schema version :data:`SCHEMA_VERSION`): one msgpack map whose keys are strings::
 
     {"v": 1, "kind": "master_pose", "seq": 12, "stamp_ns": 123456789, <fields...>}
 
 - ``v``: schema version (int); a payload with another version is rejected (``bad_version``).
-- ``kind``: the message type, the ``KIND`` of its class.
+- ``kind``: the message type, the ``KIND`` of its class (also a field of every message).
 - ``seq``: sequence number of the publisher for that key (int, 0 <= seq < 2**63).
 - ``stamp_ns``: ``time.monotonic_ns()`` of the publishing host at publication (int >= 0).
 - Vectors are msgpack arrays of float64; an integer element is accepted and read as a float.
+  Floats are finite: the :data:`Float` type's bounds (+-DBL_MAX) refuse NaN and infinity.
 - :class:`TrajectoryMsg` carries its large arrays as ``bin`` (float64 little-endian).
 - A field with a default may be ``nil`` (when optional) or absent; unknown extra keys are
   ignored (forward compatibility within one schema version, see docs/protocol.md).
@@ -21,33 +25,71 @@ Wire format (schema version :data:`SCHEMA_VERSION`): one msgpack map whose keys 
 :data:`REASONS`. :class:`RejectCounter` counts rejected payloads per key and reason and logs
 them with rate limiting, so that an invalid payload is counted and dropped and never crashes
 a node.
+
+How to declare a new message
+----------------------------
+1. Subclass :class:`Message` with ``kw_only=True`` (msgspec does not inherit it), set
+   ``KIND: ClassVar[str] = "my_kind"`` and redeclare ``kind: Literal["my_kind"]`` (the wire
+   tag; it keeps its place after ``v``). The class registers itself under ``KIND``.
+2. Declare the fields in wire order with the constrained types of this module: ``Float``
+   (finite), ``Vec3``/``Quat``, ``FloatVec`` (length >= 1), ``Int64``, ``Count`` (>= 0),
+   ``NodeName``, ``Ident``, ``Key`` (map keys), ``Literal[...]`` aliases (``Arm``, ...) for
+   closed sets, ``T | None = None`` for an optional field. A field with a default may be
+   absent on the wire. Never a bare ``float`` (it would let NaN through) nor a bare ``int``
+   (msgpack allows up to 2**64 - 1).
+3. A rule across fields goes in ``__post_init__`` (run on decode and on construction),
+   raising ``_FieldError(reason, field, what)`` with ``field`` relative to the message
+   (``"trajectory"``, ``"times[3]"``); the error users see names the full path.
+4. Add its section to docs/protocol.md (tests compare the tables with the wire keys) and an
+   example to tests/unit/test_messages.py and tests/property/test_messages_properties.py.
 """
 
 from __future__ import annotations
 
+import inspect
 import logging
 import math
 import re
+import sys
 import threading
 import time
+import typing
 from collections.abc import Callable, Mapping
-from dataclasses import MISSING, dataclass, field, fields
-from typing import Any, ClassVar, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeVar, get_args
 
-import msgpack
+import msgspec
 import numpy as np
+from msgspec import Meta
 
 from runtime.planning import Trajectory
 
 SCHEMA_VERSION = 1
 
-ARMS = ("right", "left")
-"""Arm labels, in the order used by two-arm state vectors (right then left, eq. 14)."""
+_INT64_MAX = 2**63 - 1
+_F64_MAX = sys.float_info.max
 
-OPERATING_STATES = ("DISABLED", "ENABLED", "PAUSED", "FAULT")
-"""CRTK operating states of a component."""
+# --------------------------------------------------------------------------------------------
+# Constrained field types: every check of a field lives in its type
+# --------------------------------------------------------------------------------------------
 
-SESSION_EVENTS = (
+Float = Annotated[float, Meta(ge=-_F64_MAX, le=_F64_MAX)]
+"""A finite float64: NaN fails both bounds and +-infinity one (checked by msgspec in C)."""
+Int64 = Annotated[int, Meta(ge=-(2**63), le=_INT64_MAX)]
+Count = Annotated[int, Meta(ge=0, le=_INT64_MAX)]
+Vec3 = tuple[Float, Float, Float]
+Quat = tuple[Float, Float, Float, Float]
+FloatVec = Annotated[tuple[Float, ...], Meta(min_length=1)]
+Key = Annotated[str, Meta(min_length=1)]
+"""A map key: a non-empty string."""
+# ``$`` also matches before a final newline; ``(?!\n)`` refuses that one
+NodeName = Annotated[str, Meta(pattern=r"^[A-Za-z0-9][A-Za-z0-9_\-]*$(?!\n)")]
+Ident = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_]*$(?!\n)")]
+IdentOrEmpty = Annotated[str, Meta(pattern=r"^([a-z][a-z0-9_]*)?$(?!\n)")]
+Scalar = bool | Int64 | Float | str
+
+Arm = Literal["right", "left"]
+OperatingStateName = Literal["DISABLED", "ENABLED", "PAUSED", "FAULT"]
+SessionEventName = Literal[
     "session_start",
     "session_end",
     "demo_start",
@@ -57,11 +99,20 @@ SESSION_EVENTS = (
     "execute_start",
     "execute_end",
     "planner_select",
-)
+]
+Severity = Literal["info", "warning", "error", "fatal"]
+
+ARMS: tuple[str, ...] = get_args(Arm)
+"""Arm labels, in the order used by two-arm state vectors (right then left, eq. 14)."""
+
+OPERATING_STATES: tuple[str, ...] = get_args(OperatingStateName)
+"""CRTK operating states of a component."""
+
+SESSION_EVENTS: tuple[str, ...] = get_args(SessionEventName)
 """Values of :attr:`SessionEvent.event` (``planner_select``: the planner node swapped its
 planner; ``detail`` is a JSON object, see docs/protocol.md)."""
 
-SEVERITIES = ("info", "warning", "error", "fatal")
+SEVERITIES: tuple[str, ...] = get_args(Severity)
 """Values of :attr:`FaultEvent.severity`."""
 
 FAULT_CODES = (
@@ -105,11 +156,6 @@ REASONS = (
 )
 """Every value of :attr:`MessageError.reason`, in the order :func:`decode` checks them."""
 
-_INT64_MAX = 2**63 - 1
-_INT64_MIN = -(2**63)
-_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_\-]*")
-_IDENT_RE = re.compile(r"[a-z][a-z0-9_]*")
-
 log = logging.getLogger(__name__)
 
 
@@ -140,213 +186,126 @@ def _err(reason: str, where: str, what: str) -> MessageError:
     return MessageError(reason, f"{where}: {what}", where)
 
 
+class _FieldError(ValueError):
+    """A check of ``__post_init__``, a decode hook or construction failed at ``rel``, a field
+    path relative to the value being checked (``"times[3]"``, ``""`` for the value itself).
+    msgspec wraps it in a ValidationError whose path says where that value is."""
+
+    def __init__(self, reason: str, rel: str, what: str) -> None:
+        super().__init__(f"{reason}: {rel}: {what}")
+        self.reason, self.rel, self.what = reason, rel, what
+
+
 # --------------------------------------------------------------------------------------------
-# Field checkers: ``check(value, where) -> normalised value``, raising MessageError.
-# They serve both construction (numpy arrays and lists accepted) and decoding (wire values).
+# float64 arrays (the trajectory's ``bin`` fields): the one custom field type
 # --------------------------------------------------------------------------------------------
 
-Checker = Callable[[Any, str], Any]
+
+def _dec_hook(tp: type, obj: Any) -> Any:
+    """msgspec decode hook of ``np.ndarray`` fields: ``bin`` f64le or an array of numbers."""
+    if tp is not np.ndarray:
+        raise NotImplementedError(f"no decoder for {tp!r}")
+    if isinstance(obj, np.ndarray):  # msgspec.convert at construction: already prepared
+        return obj
+    if isinstance(obj, (bytes, bytearray, memoryview)):
+        if len(obj) % 8:
+            raise _FieldError("bad_length", "", f"{len(obj)} bytes is not a multiple of 8")
+        return np.frombuffer(obj, dtype="<f8").astype(np.float64, copy=False)
+    if isinstance(obj, list):
+        try:
+            return np.array(msgspec.convert(obj, tuple[float, ...]), dtype=np.float64)
+        except msgspec.ValidationError as exc:
+            text, at = _split(str(exc))
+            raise _FieldError("wrong_type", at.removeprefix("$"), text) from None
+    raise _FieldError("wrong_type", "", f"expected bin or an array, got {type(obj).__name__}")
 
 
-def _check_float(value: Any, where: str) -> float:
-    t = type(value)
-    if t is float:
-        if math.isfinite(value):
-            return value
-        raise _err("not_finite", where, f"{value!r} is not finite")
-    if t is bool or isinstance(value, np.bool_):
-        raise _err("wrong_type", where, "expected a number, got bool")
-    if not isinstance(value, (int, float, np.integer, np.floating)):
-        raise _err("wrong_type", where, f"expected a number, got {t.__name__}")
-    try:
-        out = float(value)
-    except OverflowError:
-        raise _err("not_finite", where, f"integer {value} too large for a float64") from None
-    if not math.isfinite(out):
-        raise _err("not_finite", where, f"{value!r} is not finite")
-    return out
+def _enc_hook(obj: Any) -> Any:
+    """msgspec encode hook: an ``np.ndarray`` travels as ``bin`` of float64 little-endian."""
+    if isinstance(obj, np.ndarray):
+        return memoryview(np.ascontiguousarray(obj, dtype="<f8")).cast("B")
+    raise NotImplementedError(f"cannot encode {type(obj).__name__}")
 
 
-def _int_checker(lo: int = _INT64_MIN, hi: int = _INT64_MAX) -> Checker:
-    def check(value: Any, where: str) -> int:
-        t = type(value)
-        if t is not int:
-            if isinstance(value, np.integer) and not isinstance(value, np.bool_):
-                value = int(value)
-            else:
-                raise _err("wrong_type", where, f"expected an integer, got {t.__name__}")
-        if value < lo or value > hi:
-            raise _err("bad_value", where, f"{value} outside [{lo}, {hi}]")
-        return value
-
-    return check
-
-
-_check_int = _int_checker()
-_check_count = _int_checker(0)
-
-
-def _check_bool(value: Any, where: str) -> bool:
-    if type(value) is bool:
-        return value
-    if isinstance(value, np.bool_):
-        return bool(value)
-    raise _err("wrong_type", where, f"expected a bool, got {type(value).__name__}")
-
-
-def _check_str(value: Any, where: str) -> str:
-    if type(value) is str:
-        return value
-    raise _err("wrong_type", where, f"expected a string, got {type(value).__name__}")
-
-
-def _choice_checker(choices: tuple[str, ...]) -> Checker:
-    def check(value: Any, where: str) -> str:
-        if type(value) is not str:
-            raise _err("wrong_type", where, f"expected a string, got {type(value).__name__}")
-        if value not in choices:
-            raise _err("bad_value", where, f"{value!r} not one of {choices}")
-        return value
-
-    return check
-
-
-def _pattern_checker(pattern: re.Pattern[str], what: str) -> Checker:
-    def check(value: Any, where: str) -> str:
-        if type(value) is not str:
-            raise _err("wrong_type", where, f"expected a string, got {type(value).__name__}")
-        if pattern.fullmatch(value) is None:
-            raise _err("bad_value", where, f"{value!r} is not {what}")
-        return value
-
-    return check
-
-
-_check_arm = _choice_checker(ARMS)
-_check_name = _pattern_checker(_NAME_RE, "a node name ([A-Za-z0-9][A-Za-z0-9_-]*)")
-_check_ident = _pattern_checker(_IDENT_RE, "an identifier ([a-z][a-z0-9_]*)")
-
-
-def _as_sequence(value: Any, where: str) -> list[Any] | tuple[Any, ...]:
-    t = type(value)
-    if t is list or t is tuple:
-        return value
+def _as_f64(value: Any, rel: str, ndim: int) -> np.ndarray:
+    """A float64 copy of ``value`` (ndarray, list or tuple, nested for ``ndim`` 2)."""
     if isinstance(value, np.ndarray):
-        if value.ndim != 1:
-            raise _err("bad_length", where, f"expected a 1-D array, got shape {value.shape}")
-        return value.tolist()
-    if isinstance(value, (list, tuple)):
-        return tuple(value)
-    raise _err("wrong_type", where, f"expected an array of numbers, got {t.__name__}")
-
-
-def _vector_slow(seq: list[Any] | tuple[Any, ...], where: str) -> tuple[float, ...]:
-    return tuple(_check_float(x, f"{where}[{i}]") for i, x in enumerate(seq))
-
-
-def _vector_checker(n: int | None, min_len: int = 0) -> Checker:
-    """Checker of a vector of ``n`` finite floats (any length >= ``min_len`` when ``n`` is None)."""
-    isfinite = math.isfinite
-
-    def check(value: Any, where: str) -> tuple[float, ...]:
-        t = type(value)
-        seq = value if t is list or t is tuple else _as_sequence(value, where)
-        if n is not None and len(seq) != n:
-            raise _err("bad_length", where, f"expected {n} numbers, got {len(seq)}")
-        if len(seq) < min_len:
-            raise _err("bad_length", where, f"expected at least {min_len} numbers, got {len(seq)}")
-        for x in seq:
-            if type(x) is not float or not isfinite(x):
-                return _vector_slow(seq, where)
-        return tuple(seq)
-
-    return check
-
-
-def _optional(check: Checker) -> Checker:
-    def check_optional(value: Any, where: str) -> Any:
-        return None if value is None else check(value, where)
-
-    return check_optional
-
-
-def _str_tuple_checker(item: Checker, min_len: int = 0, unique: bool = False) -> Checker:
-    def check(value: Any, where: str) -> tuple[str, ...]:
-        if not isinstance(value, (list, tuple)):
-            raise _err("wrong_type", where, f"expected an array, got {type(value).__name__}")
-        if len(value) < min_len:
-            raise _err("bad_length", where, f"expected at least {min_len} items, got {len(value)}")
-        out = tuple(item(x, f"{where}[{i}]") for i, x in enumerate(value))
-        if unique and len(set(out)) != len(out):
-            raise _err("bad_value", where, f"duplicate items in {out}")
-        return out
-
-    return check
-
-
-def _dict_checker(value_check: Checker) -> Checker:
-    def check(value: Any, where: str) -> dict[str, Any]:
-        if not isinstance(value, Mapping):
-            raise _err("wrong_type", where, f"expected a map, got {type(value).__name__}")
-        out: dict[str, Any] = {}
-        for k, v in value.items():
-            if type(k) is not str or not k:
-                raise _err("wrong_type", where, f"map key {k!r} is not a non-empty string")
-            out[k] = value_check(v, f"{where}[{k!r}]")
-        return out
-
-    return check
-
-
-def _check_scalar(value: Any, where: str) -> bool | int | float | str:
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, str):
-        return str(value)
-    if isinstance(value, (int, np.integer)):
-        return _check_int(value, where)
-    if isinstance(value, (float, np.floating)):
-        return _check_float(value, where)
-    raise _err(
-        "wrong_type", where, f"expected a bool, number or string, got {type(value).__name__}"
-    )
-
-
-def _check_array(value: Any, where: str) -> np.ndarray:
-    """A float64 array from ``bin`` (little-endian float64), an array of numbers or ndarray."""
-    if isinstance(value, (bytes, bytearray, memoryview)):
-        if len(value) % 8:
-            raise _err("bad_length", where, f"{len(value)} bytes is not a multiple of 8")
-        arr = np.frombuffer(value, dtype="<f8").astype(np.float64, copy=False)
-    elif isinstance(value, np.ndarray):
         if value.dtype.kind not in "fiu":
-            raise _err("wrong_type", where, f"expected a numeric array, got dtype {value.dtype}")
-        arr = value.astype(np.float64)
-    elif isinstance(value, (list, tuple)):
-        arr = np.array(_vector_checker(None)(value, where), dtype=np.float64)
-    else:
-        raise _err("wrong_type", where, f"expected bin or an array, got {type(value).__name__}")
-    return arr  # finiteness is checked with the shape, by _check_trajectory
-
-
-def _spec(check: Checker, default: Any = MISSING, factory: Any = MISSING) -> Any:
-    """A dataclass field carrying its checker in ``metadata``."""
-    meta = {"check": check}
-    if factory is not MISSING:
-        return field(default_factory=factory, metadata=meta)
-    return field(default=default, metadata=meta)
+            raise _FieldError(
+                "wrong_type", rel, f"expected a numeric array, got dtype {value.dtype}"
+            )
+        return value.astype(np.float64)
+    if isinstance(value, (list, tuple)):
+        if ndim == 2 and value and isinstance(value[0], (list, tuple, np.ndarray)):
+            try:
+                return np.array(value, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise _FieldError("wrong_type", rel, str(exc)) from None
+        try:
+            return _dec_hook(np.ndarray, _plain(list(value), rel))
+        except _FieldError as exc:
+            raise _FieldError(exc.reason, rel + exc.rel, exc.what) from None
+    raise _FieldError("wrong_type", rel, f"expected an array, got {type(value).__name__}")
 
 
 # --------------------------------------------------------------------------------------------
-# Message base and registry
+# Message base, construction and registry
 # --------------------------------------------------------------------------------------------
 
 M = TypeVar("M", bound="Message")
 _REGISTRY: dict[str, type[Message]] = {}
+_PLAIN = frozenset({float, int, str, bool, type(None)})
 
 
-@dataclass(frozen=True, kw_only=True)
-class Message:
+def _plain(value: Any, where: str) -> Any:
+    """``value`` with numpy arrays and scalars made Python lists and scalars."""
+    t = type(value)
+    if t in _PLAIN:
+        return value
+    if t is tuple or t is list:
+        for x in value:
+            if type(x) not in _PLAIN:
+                return [_plain(x, where) for x in value]
+        return value
+    if isinstance(value, np.ndarray):
+        if value.ndim != 1:
+            raise _FieldError("bad_length", where, f"expected a 1-D array, got shape {value.shape}")
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Mapping):
+        return {k: _plain(v, where) for k, v in value.items()}
+    return value
+
+
+class _Default:
+    def __init__(self, text: str) -> None:
+        self.text = text
+
+    def __repr__(self) -> str:
+        return self.text
+
+
+class _MessageMeta(msgspec.StructMeta):
+    """Keyword construction of a message validates it like a decoded payload."""
+
+    def __call__(cls, **kwargs: Any) -> Any:
+        return cls._build(kwargs)
+
+    @property
+    def __signature__(cls) -> inspect.Signature:
+        """The keywords of construction: not the fields it sets itself (``v``, ``kind``, ...)."""
+        sig = msgspec.StructMeta.__dict__["__signature__"].__get__(cls, type(cls))
+        defaults = {"seq": 0, "stamp_ns": _Default("time.monotonic_ns()")}
+        params = [
+            p.replace(default=defaults[p.name]) if p.name in defaults else p
+            for p in sig.parameters.values()
+            if p.name not in cls._DERIVED
+        ]
+        return sig.replace(parameters=params)
+
+
+class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, kw_only=True):
     """Base of every message: the fields common to all of them.
 
     Parameters
@@ -355,13 +314,21 @@ class Message:
         Sequence number of the publisher on its key (0 <= seq < 2**63), default 0.
     stamp_ns : int
         ``time.monotonic_ns()`` at publication, in nanoseconds; defaults to now.
+
+    Notes
+    -----
+    ``v`` (the schema version) and ``kind`` (``KIND``) are fields too, set by construction
+    and required on the wire, as ``seq`` and ``stamp_ns`` are.
     """
 
     KIND: ClassVar[str] = ""
-    _SPEC: ClassVar[tuple[tuple[str, Checker, bool, Any, str], ...]] = ()
+    _RAW: ClassVar[frozenset[str]] = frozenset()  # fields _plain leaves alone (arrays)
+    _DERIVED: ClassVar[frozenset[str]] = frozenset({"v", "kind"})  # set by _build, not given
 
-    seq: int = _spec(_check_count, 0)
-    stamp_ns: int = _spec(_check_count, factory=time.monotonic_ns)
+    v: Literal[1]
+    kind: str
+    seq: Count
+    stamp_ns: Count
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -370,13 +337,35 @@ class Message:
                 raise TypeError(f"message kind {cls.KIND!r} registered twice")
             _REGISTRY[cls.KIND] = cls
 
-    def __post_init__(self) -> None:
-        setattr_ = object.__setattr__
-        for fname, check, _, _, path in _spec_of(type(self)):
-            setattr_(self, fname, check(getattr(self, fname), path))
+    @classmethod
+    def _build(cls: type[M], kwargs: dict[str, Any]) -> M:
+        """The message of these keyword arguments, validated by msgspec like a payload."""
+        name = cls.__name__
+        if not cls.KIND:
+            raise TypeError(f"{name} is not a message kind (it has no KIND)")
+        init = cls.__struct_fields__
+        d: dict[str, Any] = {"v": SCHEMA_VERSION, "kind": cls.KIND, "seq": 0}
+        raw = cls._RAW
+        try:
+            for key, value in kwargs.items():
+                if key not in init or key in cls._DERIVED:
+                    raise TypeError(f"{name}() got an unexpected keyword argument {key!r}")
+                d[key] = value if key in raw else _plain(value, key)
+            if "stamp_ns" not in d:
+                d["stamp_ns"] = time.monotonic_ns()
+            cls._prepare(d)
+            return msgspec.convert(d, cls, dec_hook=_dec_hook)
+        except _FieldError as exc:
+            raise _err(exc.reason, _join(name, exc.rel), exc.what) from None
+        except msgspec.ValidationError as exc:
+            raise _explain(exc, cls, d) from None
+
+    @classmethod
+    def _prepare(cls, d: dict[str, Any]) -> None:
+        """Adjust the keyword arguments ``d`` in place before validation (override)."""
 
     def stamped(self: M, seq: int, stamp_ns: int | None = None) -> M:
-        """A copy with a new ``seq`` and ``stamp_ns`` (now by default), without re-validation.
+        """A copy with a new ``seq`` and ``stamp_ns`` (now by default).
 
         Parameters
         ----------
@@ -386,68 +375,19 @@ class Message:
             New ``time.monotonic_ns()`` stamp; ``None`` means now.
         """
         name = type(self).__name__
-        new = object.__new__(type(self))
-        d = new.__dict__
-        d.update(self.__dict__)
-        d["seq"] = _check_count(seq, f"{name}.seq")
-        d["stamp_ns"] = (
-            time.monotonic_ns() if stamp_ns is None else _check_count(stamp_ns, f"{name}.stamp_ns")
-        )
-        return new
-
-    def to_wire(self) -> dict[str, Any]:
-        """The msgpack map of this message (``v``, ``kind``, then every field)."""
-        d: dict[str, Any] = {"v": SCHEMA_VERSION, "kind": self.KIND}
-        d.update(self.__dict__)
-        return d
-
-    @classmethod
-    def from_wire(cls: type[M], obj: dict[Any, Any], where: str = "") -> M:
-        """Build a message of this class from a decoded map whose ``v`` and ``kind`` are checked.
-
-        Fields are checked one by one; a field with a default may be absent.
-        """
-        nested = bool(where) and where != cls.__name__
-        new = object.__new__(cls)
-        values = new.__dict__
-        missing = MISSING
-        for fname, check, required, default, path in _spec_of(cls):
-            if nested:
-                path = f"{where}.{fname}"
-            raw = obj.get(fname, missing)
-            if raw is missing:
-                if required:
-                    raise _err("missing_field", path, "missing")
-                values[fname] = default() if callable(default) else default
-            else:
-                values[fname] = check(raw, path)
-        return new
+        seq = _count(seq, f"{name}.seq")
+        stamp = time.monotonic_ns() if stamp_ns is None else _count(stamp_ns, f"{name}.stamp_ns")
+        return msgspec.structs.replace(self, seq=seq, stamp_ns=stamp)
 
 
-_WIRE_REQUIRED = frozenset({"seq", "stamp_ns"})
-
-
-def _spec_of(cls: type[Message]) -> tuple[tuple[str, Checker, bool, Any, str], ...]:
-    """``(name, checker, required, default, path)`` of every field, cached on the class."""
-    spec = cls.__dict__.get("_SPEC")
-    if spec:
-        return spec
-    out = []
-    for f in fields(cls):
-        check = f.metadata.get("check")
-        if check is None:
-            continue
-        # seq and stamp_ns have defaults when building a message but are required on the wire
-        required = f.name in _WIRE_REQUIRED or (
-            f.default is MISSING and f.default_factory is MISSING
-        )
-        default = f.default_factory if f.default is MISSING else f.default
-        if default is not MISSING and not callable(default):
-            default = check(default, f"{cls.__name__}.{f.name}") if default is not None else None
-        out.append((f.name, check, required, default, f"{cls.__name__}.{f.name}"))
-    spec = tuple(out)
-    cls._SPEC = spec
-    return spec
+def _count(value: Any, where: str) -> int:
+    if type(value) is not int:
+        if not isinstance(value, np.integer):
+            raise _err("wrong_type", where, f"expected an integer, got {type(value).__name__}")
+        value = int(value)
+    if not 0 <= value <= _INT64_MAX:
+        raise _err("bad_value", where, f"{value} outside [0, {_INT64_MAX}]")
+    return value
 
 
 def message_types() -> dict[str, type[Message]]:
@@ -455,28 +395,12 @@ def message_types() -> dict[str, type[Message]]:
     return dict(_REGISTRY)
 
 
-_VEC3 = _vector_checker(3)
-_QUAT = _vector_checker(4)
-_OPT_VEC3 = _optional(_VEC3)
-_ARM_LIST = _str_tuple_checker(_check_arm, 1, unique=True)
-_FLOAT_MAP = _dict_checker(_check_float)
-_INT_MAP = _dict_checker(_check_int)
-_SCALAR_MAP = _dict_checker(_check_scalar)
-_OPT_SCALAR_MAP = _dict_checker(_optional(_check_scalar))
-
-
-def _check_code(value: Any, where: str) -> str:
-    """An identifier, or the empty string (no code)."""
-    return value if value == "" else _check_ident(value, where)
-
-
 # --------------------------------------------------------------------------------------------
 # Message types
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, kw_only=True)
-class MasterPose(Message):
+class MasterPose(Message, kw_only=True):
     """Pose of one master manipulator (the surgeon's hand), published at 200 Hz.
 
     Parameters
@@ -493,15 +417,15 @@ class MasterPose(Message):
     """
 
     KIND: ClassVar[str] = "master_pose"
-    arm: str = _spec(_check_arm)
-    position: tuple[float, ...] = _spec(_VEC3)
-    orientation: tuple[float, ...] = _spec(_QUAT, (0.0, 0.0, 0.0, 1.0))
-    clutch: bool = _spec(_check_bool, False)
-    grip: float = _spec(_check_float, 0.0)
+    kind: Literal["master_pose"]
+    arm: Arm
+    position: Vec3
+    orientation: Quat = (0.0, 0.0, 0.0, 1.0)
+    clutch: bool = False
+    grip: Float = 0.0
 
 
-@dataclass(frozen=True, kw_only=True)
-class Setpoint(Message):
+class Setpoint(Message, kw_only=True):
     """Cartesian setpoint of one slave arm, from the interpolator at 1 kHz.
 
     Parameters
@@ -520,16 +444,16 @@ class Setpoint(Message):
     """
 
     KIND: ClassVar[str] = "setpoint"
-    arm: str = _spec(_check_arm)
-    position: tuple[float, ...] = _spec(_VEC3)
-    velocity: tuple[float, ...] = _spec(_VEC3, (0.0, 0.0, 0.0))
-    acceleration: tuple[float, ...] | None = _spec(_OPT_VEC3, None)
-    orientation: tuple[float, ...] = _spec(_QUAT, (0.0, 0.0, 0.0, 1.0))
-    source: str = _spec(_check_ident, "teleop")
+    kind: Literal["setpoint"]
+    arm: Arm
+    position: Vec3
+    velocity: Vec3 = (0.0, 0.0, 0.0)
+    acceleration: Vec3 | None = None
+    orientation: Quat = (0.0, 0.0, 0.0, 1.0)
+    source: Ident = "teleop"
 
 
-@dataclass(frozen=True, kw_only=True)
-class SlaveState(Message):
+class SlaveState(Message, kw_only=True):
     """Measured state of one slave instrument, published by the slave at 1 kHz.
 
     Parameters
@@ -550,17 +474,17 @@ class SlaveState(Message):
     """
 
     KIND: ClassVar[str] = "slave_state"
-    arm: str = _spec(_check_arm)
-    position: tuple[float, ...] = _spec(_VEC3)
-    orientation: tuple[float, ...] = _spec(_QUAT, (0.0, 0.0, 0.0, 1.0))
-    joint_positions: tuple[float, ...] = _spec(_VEC3)
-    joint_velocities: tuple[float, ...] = _spec(_VEC3, (0.0, 0.0, 0.0))
-    setpoint_position: tuple[float, ...] = _spec(_VEC3)
-    operating_state: str = _spec(_choice_checker(OPERATING_STATES), "ENABLED")
+    kind: Literal["slave_state"]
+    arm: Arm
+    position: Vec3
+    orientation: Quat = (0.0, 0.0, 0.0, 1.0)
+    joint_positions: Vec3
+    joint_velocities: Vec3 = (0.0, 0.0, 0.0)
+    setpoint_position: Vec3
+    operating_state: OperatingStateName = "ENABLED"
 
 
-@dataclass(frozen=True, kw_only=True)
-class SessionEvent(Message):
+class SessionEvent(Message, kw_only=True):
     """A session or demonstration boundary (published on change).
 
     Parameters
@@ -578,15 +502,15 @@ class SessionEvent(Message):
     """
 
     KIND: ClassVar[str] = "session_event"
-    event: str = _spec(_choice_checker(SESSION_EVENTS))
-    task: str = _spec(_check_str, "")
-    demo_index: int | None = _spec(_optional(_check_count), None)
-    initial_condition: tuple[float, ...] | None = _spec(_optional(_vector_checker(None, 1)), None)
-    detail: str = _spec(_check_str, "")
+    kind: Literal["session_event"]
+    event: SessionEventName
+    task: str = ""
+    demo_index: Count | None = None
+    initial_condition: FloatVec | None = None
+    detail: str = ""
 
 
-@dataclass(frozen=True, kw_only=True)
-class PlanRequest(Message):
+class PlanRequest(Message, kw_only=True):
     """Query payload of the planner's ``plan`` queryable.
 
     Parameters
@@ -608,17 +532,17 @@ class PlanRequest(Message):
     """
 
     KIND: ClassVar[str] = "plan_request"
-    request_id: str = _spec(_check_str)
-    initial_condition: tuple[float, ...] | None = _spec(_optional(_vector_checker(None, 1)), None)
-    planner: str | None = _spec(_optional(_check_str), None)
-    n_steps: int | None = _spec(_optional(_int_checker(2)), None)
+    kind: Literal["plan_request"]
+    request_id: str
+    initial_condition: FloatVec | None = None
+    planner: str | None = None
+    n_steps: Annotated[int, Meta(ge=2, le=_INT64_MAX)] | None = None
     # -- added with the planner node (issue 9); defaults keep older senders valid --
-    task: str = _spec(_check_str, "")
-    from_measured: bool = _spec(_check_bool, False)
+    task: str = ""
+    from_measured: bool = False
 
 
-@dataclass(frozen=True, kw_only=True, eq=False)
-class TrajectoryMsg(Message):
+class TrajectoryMsg(Message, kw_only=True, eq=False):
     """A planned trajectory of tip positions for one or two arms.
 
     Parameters
@@ -638,31 +562,44 @@ class TrajectoryMsg(Message):
     Notes
     -----
     On the wire ``times`` and ``states`` are ``bin`` of float64 little-endian (``states``
-    flattened row-major) with an extra ``n_dims`` = D; decoding also accepts arrays of numbers.
-    The arrays are read-only.
+    flattened row-major) with an extra ``n_dims`` = D, written last; decoding also accepts
+    arrays of numbers. The arrays are read-only. ``n_dims`` is set from ``states`` when
+    building one.
     """
 
     KIND: ClassVar[str] = "trajectory"
-    times: np.ndarray = _spec(_check_array)  # noqa: RUF009 (a field)
-    states: np.ndarray = _spec(_check_array)  # noqa: RUF009 (a field)
-    arms: tuple[str, ...] = _spec(_ARM_LIST, ("right",))
-    planner: str = _spec(_check_str, "")
-    diagnostics: dict[str, float] = _spec(_FLOAT_MAP, factory=dict)  # noqa: RUF009 (a field)
+    _RAW: ClassVar[frozenset[str]] = frozenset({"times", "states"})
+    _DERIVED: ClassVar[frozenset[str]] = frozenset({"v", "kind", "n_dims"})
+    kind: Literal["trajectory"]
+    times: np.ndarray
+    states: np.ndarray
+    arms: Annotated[tuple[Arm, ...], Meta(min_length=1)] = ("right",)
+    planner: str = ""
+    diagnostics: dict[Key, Float] = {}
+    n_dims: Annotated[int, Meta(ge=1, le=_INT64_MAX)]
+
+    @classmethod
+    def _prepare(cls, d: dict[str, Any]) -> None:
+        if "times" in d:
+            d["times"] = _as_f64(d["times"], "times", 1)
+        if "states" in d:
+            states = d["states"] = _as_f64(d["states"], "states", 2)
+            if states.ndim != 2:
+                raise _FieldError(
+                    "bad_length", "states", f"expected shape (N, D), got {states.shape}"
+                )
+            d["n_dims"] = max(states.shape[1], 1)
 
     def __post_init__(self) -> None:
-        states = self.states
-        if isinstance(states, (list, tuple)) and states and isinstance(states[0], (list, tuple)):
-            try:
-                object.__setattr__(self, "states", np.array(states, dtype=np.float64))
-            except (TypeError, ValueError) as exc:
-                raise _err("wrong_type", "TrajectoryMsg.states", str(exc)) from None
-        super().__post_init__()
-        _check_trajectory(self.times, self.states, self.arms, type(self).__name__)
-
-    @property
-    def n_dims(self) -> int:
-        """State dimension D."""
-        return int(self.states.shape[1])
+        times, states, arms = self.times, self.states, self.arms
+        if states.ndim == 1:  # from the wire: n_dims values per row
+            if states.size % self.n_dims:
+                raise _FieldError(
+                    "bad_length", "states", f"{states.size} values not a multiple of {self.n_dims}"
+                )
+            states = states.reshape(-1, self.n_dims)
+            TrajectoryMsg.states.__set__(self, states)  # type: ignore[attr-defined]
+        _check_trajectory(times, states, arms)
 
     @property
     def n_steps(self) -> int:
@@ -699,86 +636,47 @@ class TrajectoryMsg(Message):
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
             return NotImplemented
-        a, b = self.__dict__, other.__dict__
         return all(
-            np.array_equal(a[k], b[k]) if isinstance(a[k], np.ndarray) else a[k] == b[k] for k in a
+            np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+            for a, b in zip(
+                msgspec.structs.astuple(self), msgspec.structs.astuple(other), strict=True
+            )
         )
 
     __hash__ = None  # type: ignore[assignment]
 
-    def to_wire(self) -> dict[str, Any]:
-        d = super().to_wire()
-        d["times"] = np.ascontiguousarray(self.times, dtype="<f8").tobytes()
-        d["n_dims"] = self.n_dims
-        d["states"] = np.ascontiguousarray(self.states, dtype="<f8").tobytes()
-        d["arms"] = list(self.arms)
-        return d
 
-    @classmethod
-    def from_wire(cls, obj: dict[Any, Any], where: str = "") -> TrajectoryMsg:
-        where = where or cls.__name__
-        if "n_dims" not in obj:
-            raise _err("missing_field", f"{where}.n_dims", "missing")
-        n_dims = _int_checker(1)(obj["n_dims"], f"{where}.n_dims")
-        msg = super().from_wire(obj, where)
-        states = msg.states
-        if states.size % n_dims:
-            raise _err(
-                "bad_length", f"{where}.states", f"{states.size} values not a multiple of {n_dims}"
-            )
-        states = states.reshape(-1, n_dims)
-        _check_trajectory(msg.times, states, msg.arms, where)
-        msg.__dict__["states"] = states
-        return msg
-
-
-def _check_trajectory(
-    times: np.ndarray, states: np.ndarray, arms: tuple[str, ...], where: str
-) -> None:
-    """Check shapes and monotonicity of a trajectory, making its arrays read-only."""
+def _check_trajectory(times: np.ndarray, states: np.ndarray, arms: tuple[str, ...]) -> None:
+    """Check shapes, finiteness and monotonicity of a trajectory; make its arrays read-only."""
     if times.ndim != 1 or times.size < 1:
-        raise _err(
-            "bad_length", f"{where}.times", f"expected shape (N,), N >= 1, got {times.shape}"
-        )
+        raise _FieldError("bad_length", "times", f"expected shape (N,), N >= 1, got {times.shape}")
     if not np.isfinite(times).all():
         i = int(np.argmin(np.isfinite(times)))
-        raise _err("not_finite", f"{where}.times[{i}]", f"{times[i]!r} is not finite")
+        raise _FieldError("not_finite", f"times[{i}]", f"{times[i]!r} is not finite")
     if states.ndim != 2:
-        raise _err("bad_length", f"{where}.states", f"expected shape (N, D), got {states.shape}")
+        raise _FieldError("bad_length", "states", f"expected shape (N, D), got {states.shape}")
     if not np.isfinite(states).all():
         i, j = (int(k) for k in np.argwhere(~np.isfinite(states))[0])
-        raise _err("not_finite", f"{where}.states[{i}, {j}]", f"{states[i, j]!r} is not finite")
+        raise _FieldError("not_finite", f"states[{i}, {j}]", f"{states[i, j]!r} is not finite")
     if states.shape[0] != times.shape[0]:
-        raise _err(
-            "bad_length", f"{where}.states", f"{states.shape[0]} rows for {times.shape[0]} times"
+        raise _FieldError(
+            "bad_length", "states", f"{states.shape[0]} rows for {times.shape[0]} times"
         )
     if states.shape[1] != 3 * len(arms):
-        raise _err(
-            "bad_length",
-            f"{where}.states",
-            f"{states.shape[1]} columns, expected 3 per arm for arms {arms}",
+        raise _FieldError(
+            "bad_length", "states", f"{states.shape[1]} columns, expected 3 per arm for arms {arms}"
         )
+    if len(set(arms)) != len(arms):
+        raise _FieldError("bad_value", "arms", f"duplicate items in {arms}")
     steps = np.diff(times)
     if (steps <= 0).any():
         i = int(np.argmax(steps <= 0)) + 1
-        raise _err("bad_value", f"{where}.times[{i}]", "times must strictly increase")
+        raise _FieldError("bad_value", f"times[{i}]", "times must strictly increase")
     times.flags.writeable = False
     states.flags.writeable = False
 
 
-def _check_trajectory_msg(value: Any, where: str) -> TrajectoryMsg:
-    if isinstance(value, TrajectoryMsg):
-        return value
-    if type(value) is not dict:
-        raise _err("wrong_type", where, f"expected a trajectory map, got {type(value).__name__}")
-    return _from_map(value, TrajectoryMsg, where)  # type: ignore[return-value]
-
-
-_OPT_TRAJECTORY = _optional(_check_trajectory_msg)
-
-
-@dataclass(frozen=True, kw_only=True)
-class PlanReply(Message):
+class PlanReply(Message, kw_only=True):
     """Reply of the planner's ``plan`` queryable.
 
     Parameters
@@ -818,38 +716,31 @@ class PlanReply(Message):
     """
 
     KIND: ClassVar[str] = "plan_reply"
-    request_id: str = _spec(_check_str)
-    ok: bool = _spec(_check_bool)
-    error: str = _spec(_check_str, "")
-    trajectory: TrajectoryMsg | None = _spec(_OPT_TRAJECTORY, None)  # noqa: RUF009 (a field)
+    kind: Literal["plan_reply"]
+    request_id: str
+    ok: bool
+    error: str = ""
+    trajectory: TrajectoryMsg | None = None
     # -- added with the planner node (issue 9); defaults keep older senders valid --
-    code: str = _spec(_check_code, "")
-    task: str = _spec(_check_str, "")
-    initial_condition: tuple[float, ...] | None = _spec(_optional(_vector_checker(None, 1)), None)
-    planner: str = _spec(_check_str, "")
-    params: dict[str, Any] = _spec(_OPT_SCALAR_MAP, factory=dict)  # noqa: RUF009 (a field)
-    plan_ms: float = _spec(_check_float, 0.0)
-    weights: tuple[float, ...] = _spec(_vector_checker(None), ())
-    n_in_kernel: int | None = _spec(_optional(_check_count), None)
-    nearest_distance: float | None = _spec(_optional(_check_float), None)
-    coverage_radius: float | None = _spec(_optional(_check_float), None)
-    min_demo_duration_s: float | None = _spec(_optional(_check_float), None)
-    n_demos: int = _spec(_check_count, 0)
+    code: IdentOrEmpty = ""
+    task: str = ""
+    initial_condition: FloatVec | None = None
+    planner: str = ""
+    params: dict[Key, Scalar | None] = {}
+    plan_ms: Float = 0.0
+    weights: tuple[Float, ...] = ()
+    n_in_kernel: Count | None = None
+    nearest_distance: Float | None = None
+    coverage_radius: Float | None = None
+    min_demo_duration_s: Float | None = None
+    n_demos: Count = 0
 
     def __post_init__(self) -> None:
-        super().__post_init__()
         if self.ok and self.trajectory is None:
-            raise _err("bad_value", f"{type(self).__name__}.trajectory", "ok reply without one")
-
-    def to_wire(self) -> dict[str, Any]:
-        d = super().to_wire()
-        if self.trajectory is not None:
-            d["trajectory"] = self.trajectory.to_wire()
-        return d
+            raise _FieldError("bad_value", "trajectory", "ok reply without one")
 
 
-@dataclass(frozen=True, kw_only=True)
-class PlannerSelect(Message):
+class PlannerSelect(Message, kw_only=True):
     """Query payload of the planner's ``select`` queryable: swap the planner at run time.
 
     Parameters
@@ -866,14 +757,14 @@ class PlannerSelect(Message):
     """
 
     KIND: ClassVar[str] = "planner_select"
-    request_id: str = _spec(_check_str)
-    planner: str = _spec(_check_str)
-    params: dict[str, Any] = _spec(_SCALAR_MAP, factory=dict)  # noqa: RUF009 (a field)
-    model_path: str | None = _spec(_optional(_check_str), None)
+    kind: Literal["planner_select"]
+    request_id: str
+    planner: str
+    params: dict[Key, Scalar] = {}
+    model_path: str | None = None
 
 
-@dataclass(frozen=True, kw_only=True)
-class Ack(Message):
+class Ack(Message, kw_only=True):
     """Generic reply to a command query (e.g. :class:`PlannerSelect`).
 
     Parameters
@@ -887,13 +778,13 @@ class Ack(Message):
     """
 
     KIND: ClassVar[str] = "ack"
-    request_id: str = _spec(_check_str)
-    ok: bool = _spec(_check_bool)
-    error: str = _spec(_check_str, "")
+    kind: Literal["ack"]
+    request_id: str
+    ok: bool
+    error: str = ""
 
 
-@dataclass(frozen=True, kw_only=True)
-class Stats(Message):
+class Stats(Message, kw_only=True):
     """Statistics of one node, published at 1 Hz.
 
     The loop fields mirror :class:`runtime.control.loop.LoopStatsSnapshot`; a node without a
@@ -924,20 +815,21 @@ class Stats(Message):
     """
 
     KIND: ClassVar[str] = "stats"
-    node: str = _spec(_check_name)
-    rate_hz: float = _spec(_check_float, 0.0)
-    ticks: int = _spec(_check_count, 0)
-    overruns: int = _spec(_check_count, 0)
-    skipped: int = _spec(_check_count, 0)
-    late_ticks: int = _spec(_check_count, 0)
-    lateness_p50_ns: int = _spec(_check_int, 0)
-    lateness_p99_ns: int = _spec(_check_int, 0)
-    lateness_max_ns: int = _spec(_check_int, 0)
-    jitter_p50_ns: int = _spec(_check_int, 0)
-    jitter_p99_ns: int = _spec(_check_int, 0)
-    jitter_max_ns: int = _spec(_check_int, 0)
-    counters: dict[str, int] = _spec(_INT_MAP, factory=dict)  # noqa: RUF009 (a field)
-    gauges: dict[str, float] = _spec(_FLOAT_MAP, factory=dict)  # noqa: RUF009 (a field)
+    kind: Literal["stats"]
+    node: NodeName
+    rate_hz: Float = 0.0
+    ticks: Count = 0
+    overruns: Count = 0
+    skipped: Count = 0
+    late_ticks: Count = 0
+    lateness_p50_ns: Int64 = 0
+    lateness_p99_ns: Int64 = 0
+    lateness_max_ns: Int64 = 0
+    jitter_p50_ns: Int64 = 0
+    jitter_p99_ns: Int64 = 0
+    jitter_max_ns: Int64 = 0
+    counters: dict[Key, Int64] = {}
+    gauges: dict[Key, Float] = {}
 
     @classmethod
     def from_loop(
@@ -973,8 +865,7 @@ class Stats(Message):
         return cls(seq=seq, node=node, counters=dict(counters or {}), gauges=g, **loop)
 
 
-@dataclass(frozen=True, kw_only=True)
-class FaultEvent(Message):
+class FaultEvent(Message, kw_only=True):
     """A fault detected by a node (published when it happens).
 
     Parameters
@@ -991,15 +882,15 @@ class FaultEvent(Message):
     """
 
     KIND: ClassVar[str] = "fault"
-    node: str = _spec(_check_name)
-    code: str = _spec(_check_ident)
-    severity: str = _spec(_choice_checker(SEVERITIES), "error")
-    arm: str | None = _spec(_optional(_check_arm), None)
-    detail: str = _spec(_check_str, "")
+    kind: Literal["fault"]
+    node: NodeName
+    code: Ident
+    severity: Severity = "error"
+    arm: Arm | None = None
+    detail: str = ""
 
 
-@dataclass(frozen=True, kw_only=True)
-class OperatingState(Message):
+class OperatingState(Message, kw_only=True):
     """CRTK operating state of a component, published on every change.
 
     Parameters
@@ -1014,14 +905,14 @@ class OperatingState(Message):
     """
 
     KIND: ClassVar[str] = "operating_state"
-    node: str = _spec(_check_name)
-    state: str = _spec(_choice_checker(OPERATING_STATES))
-    is_busy: bool = _spec(_check_bool, False)
-    detail: str = _spec(_check_str, "")
+    kind: Literal["operating_state"]
+    node: NodeName
+    state: OperatingStateName
+    is_busy: bool = False
+    detail: str = ""
 
 
-@dataclass(frozen=True, kw_only=True)
-class Heartbeat(Message):
+class Heartbeat(Message, kw_only=True):
     """Periodic sign of life of a node, published at 1 Hz.
 
     Parameters
@@ -1035,14 +926,89 @@ class Heartbeat(Message):
     """
 
     KIND: ClassVar[str] = "heartbeat"
-    node: str = _spec(_check_name)
-    uptime_s: float = _spec(_check_float)
-    state: str = _spec(_choice_checker(OPERATING_STATES), "ENABLED")
+    kind: Literal["heartbeat"]
+    node: NodeName
+    uptime_s: Float
+    state: OperatingStateName = "ENABLED"
+
+
+
+class PlannerStatus(Message, kw_only=True):
+    """Reply of the planner's ``status`` queryable: what the planner node serves.
+
+    The per-task arrays (``tasks``, ``sources``, ``n_demos``, ``min_demo_duration_s``,
+    ``coverage_radius``) have one entry per task, in the same order.
+
+    Parameters
+    ----------
+    node : str
+        The planner node.
+    planner : str
+        Name of the planner serving every task.
+    params : dict of str to bool, int, float, str or None
+        Its parameters.
+    tasks : tuple of str
+        Tasks served.
+    sources : tuple of str
+        Where each task's model came from (``model:PATH``, ``sessions:DIR``,
+        ``generated:PROVIDER``, followed by how it was obtained).
+    n_demos : tuple of int
+        Demonstrations in each task's model.
+    min_demo_duration_s : tuple of floats
+        Shortest demonstration of each task (s).
+    coverage_radius : tuple of floats
+        Largest distance to the nearest training initial condition accepted per task
+        (0: not checked).
+    swaps : int
+        Successful planner swaps since the start.
+    plans_served, plans_refused : int
+        Plan requests answered with a plan, and with an error.
+    selecting : bool
+        A swap is being prepared (plans are meanwhile served by the current planner).
+    detail : str
+        The outcome of the last swap attempt, free text.
+    """
+
+    KIND: ClassVar[str] = "planner_status"
+    kind: Literal["planner_status"]
+    node: NodeName
+    planner: str
+    params: dict[Key, Scalar | None] = {}
+    tasks: tuple[str, ...] = ()
+    sources: tuple[str, ...] = ()
+    n_demos: tuple[Count, ...] = ()
+    min_demo_duration_s: tuple[Float, ...] = ()
+    coverage_radius: tuple[Float, ...] = ()
+    swaps: Count = 0
+    plans_served: Count = 0
+    plans_refused: Count = 0
+    selecting: bool = False
+    detail: str = ""
+
+    def __post_init__(self) -> None:
+        n = len(self.tasks)
+        for name in ("sources", "n_demos", "min_demo_duration_s", "coverage_radius"):
+            got = len(getattr(self, name))
+            if got != n:
+                raise _FieldError("bad_length", name, f"{got} entries for {n} tasks")
 
 
 # --------------------------------------------------------------------------------------------
 # encode / decode
 # --------------------------------------------------------------------------------------------
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
+_DECODERS: dict[type[Message], msgspec.msgpack.Decoder[Any]] = {}
+
+
+class _Head(msgspec.Struct):
+    """The two keys :func:`decode` reads first when it does not know the kind."""
+
+    v: Any = msgspec.UNSET
+    kind: Any = msgspec.UNSET
+
+
+_HEAD = msgspec.msgpack.Decoder(_Head)
 
 
 def encode(msg: Message) -> bytes:
@@ -1059,10 +1025,14 @@ def encode(msg: Message) -> bytes:
     """
     if not isinstance(msg, Message) or not msg.KIND:
         raise TypeError(f"encode expects a message instance, got {type(msg).__name__}")
-    return msgpack.packb(msg.to_wire(), use_bin_type=True)
+    return _ENCODER.encode(msg)
 
 
-_unpackb = msgpack.unpackb
+def _decoder(cls: type[Message]) -> msgspec.msgpack.Decoder[Any]:
+    dec = _DECODERS.get(cls)
+    if dec is None:
+        dec = _DECODERS[cls] = msgspec.msgpack.Decoder(cls, dec_hook=_dec_hook)
+    return dec
 
 
 def decode(payload: bytes | bytearray | memoryview, expected: type[M] | str | None = None) -> M:
@@ -1085,37 +1055,195 @@ def decode(payload: bytes | bytearray | memoryview, expected: type[M] | str | No
     MessageError
         With ``reason`` in :data:`REASONS`.
     """
+    cls = _REGISTRY.get(expected) if type(expected) is str else expected
+    if cls is None or _REGISTRY.get(cls.KIND) is not cls:
+        cls = _class_of(payload, expected)
     try:
-        obj = _unpackb(payload, raw=False)
-    except Exception as exc:  # msgpack raises several unrelated exception types
-        what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-        raise MessageError("not_msgpack", f"payload: not valid msgpack ({what})") from None
-    if type(obj) is not dict:
-        raise MessageError("not_a_map", f"payload: expected a map, got {type(obj).__name__}")
-    return _from_map(obj, expected, "")  # type: ignore[return-value]
+        return _decoder(cls).decode(payload)
+    except (msgspec.MsgspecError, TypeError, ValueError) as exc:  # ValueError: bad UTF-8
+        raise _decode_error(payload, exc, cls) from None
 
 
-def _from_map(obj: dict[Any, Any], expected: type[Message] | str | None, where: str) -> Message:
-    v = obj.get("v", MISSING)
-    prefix = f"{where}." if where else ""
-    if v is MISSING:
-        raise _err("missing_field", f"{prefix}v", "missing schema version")
+def _class_of(payload: Any, expected: type[Message] | str | None) -> type[Message]:
+    """The class named by the payload's ``kind``, checking ``v`` and ``kind`` first."""
+    try:
+        head = _HEAD.decode(payload)
+    except (msgspec.MsgspecError, TypeError, ValueError) as exc:  # ValueError: bad UTF-8
+        _untyped(payload)  # raises not_msgpack or not_a_map
+        raise _not_msgpack(exc) from None  # a map with a key that is not a string
+    return _check_head(head.v, head.kind, expected)
+
+
+def _check_head(v: Any, kind: Any, expected: type[Message] | str | None) -> type[Message]:
+    if v is msgspec.UNSET:
+        raise _err("missing_field", "v", "missing schema version")
     if type(v) is not int or v != SCHEMA_VERSION:
-        raise _err("bad_version", f"{prefix}v", f"schema version {v!r}, expected {SCHEMA_VERSION}")
-    kind = obj.get("kind", MISSING)
-    if kind is MISSING:
-        raise _err("missing_field", f"{prefix}kind", "missing")
-    cls = _REGISTRY.get(kind) if type(kind) is str else None
+        raise _err("bad_version", "v", f"schema version {v!r}, expected {SCHEMA_VERSION}")
+    if kind is msgspec.UNSET:
+        raise _err("missing_field", "kind", "missing")
+    if type(kind) is not str:
+        raise _err("wrong_type", "kind", f"expected a string, got {type(kind).__name__}")
+    cls = _REGISTRY.get(kind)
     if cls is None:
-        if type(kind) is not str:
-            raise _err(
-                "wrong_type", f"{prefix}kind", f"expected a string, got {type(kind).__name__}"
-            )
-        raise _err("unknown_kind", f"{prefix}kind", f"unknown message kind {kind!r}")
+        raise _err("unknown_kind", "kind", f"unknown message kind {kind!r}")
     if expected is not None and cls is not expected and kind != expected:
         want = expected if isinstance(expected, str) else expected.KIND
-        raise _err("wrong_kind", f"{prefix}kind", f"got {kind!r}, expected {want!r}")
-    return cls.from_wire(obj, where or cls.__name__)
+        raise _err("wrong_kind", "kind", f"got {kind!r}, expected {want!r}")
+    return cls
+
+
+def _not_msgpack(exc: Exception) -> MessageError:
+    return MessageError("not_msgpack", f"payload: not valid msgpack ({_split(str(exc))[0]})")
+
+
+def _untyped(payload: Any) -> dict[Any, Any]:
+    """The payload as an untyped map, else raise ``not_msgpack`` or ``not_a_map``."""
+    try:
+        obj = msgspec.msgpack.decode(payload)
+    except (msgspec.MsgspecError, TypeError, ValueError) as exc:  # ValueError: bad UTF-8
+        raise _not_msgpack(exc) from None
+    if type(obj) is not dict:
+        raise MessageError("not_a_map", f"payload: expected a map, got {type(obj).__name__}")
+    return obj
+
+
+def _decode_error(payload: Any, exc: Exception, cls: type[Message]) -> MessageError:
+    """Explain why the typed decoder of ``cls`` refused ``payload``: ``v``, then ``kind``, then
+    the field msgspec names (this path only runs for invalid payloads)."""
+    if not isinstance(exc, msgspec.ValidationError):  # malformed (ValidationError is a subclass)
+        return _not_msgpack(exc)
+    try:
+        obj = _untyped(payload)
+        _check_head(obj.get("v", msgspec.UNSET), obj.get("kind", msgspec.UNSET), cls)
+    except MessageError as error:
+        return error
+    return _explain(exc, cls, obj)
+
+
+# --------------------------------------------------------------------------------------------
+# From msgspec's ValidationError to a MessageError: reason and dotted field path
+# --------------------------------------------------------------------------------------------
+
+_AT = re.compile(r"^(.*?)(?: - at (`key` in )?`(\$[^`]*)`)?$", re.S)
+_PATH_PART = re.compile(r"\.(\w+)|\[(\d+)\]|\[\.\.\.\]")
+_MISSING_FIELD = re.compile(r"Object missing required field `(\w+)`")
+_BOUND = re.compile(r"Expected `\w+` (>=|<=|>|<|matching|of length)")
+_FINITE_BOUNDS = (f">= {-_F64_MAX!r}", f"<= {_F64_MAX!r}")
+
+
+def _split(text: str) -> tuple[str, str]:
+    """msgspec's error text and its ``$...`` path (``$`` when it names none)."""
+    m = _AT.match(text)
+    assert m is not None  # the pattern matches any text
+    return m[1], m[3] or "$"
+
+
+def _explain(exc: msgspec.ValidationError, cls: type[Message], obj: Any) -> MessageError:
+    """The MessageError of ``exc``, raised by msgspec on ``obj`` (the untyped map) for ``cls``."""
+    text, path = _split(str(exc))
+    is_key = " - at `key` in `" in str(exc)
+    where, value, tail = _walk(cls, obj, path)
+    cause = exc.__cause__
+    if isinstance(cause, _FieldError):
+        field = _join(where, cause.rel)
+        return _err(cause.reason, field, cause.what)
+    missing = _MISSING_FIELD.match(text)
+    if missing:
+        return _err("missing_field", _join(where, missing[1]), "missing")
+    reason = _reason(text, tail, value, is_key)
+    if reason == "not_finite" and isinstance(value, float):
+        text = f"{value!r} is not finite"
+    elif reason in ("unknown_kind", "wrong_kind"):
+        text = f"message kind {value!r} not expected here ({text})"
+    return _err(reason, where, f"map key: {text}" if is_key else text)
+
+
+def _reason(text: str, tail: str, value: Any, is_key: bool) -> str:
+    if is_key:
+        return "not_msgpack" if text.startswith("Expected `str`, got") else "wrong_type"
+    if tail == "v":
+        return "bad_version"
+    if tail == "kind" and text.startswith("Invalid enum value"):
+        return "wrong_kind" if value in _REGISTRY else "unknown_kind"
+    if text.endswith(_FINITE_BOUNDS) or text == "Number out of range":
+        return "not_finite"
+    if text.startswith("Expected `array` of length"):
+        return "bad_length"
+    if text.startswith("Invalid enum value") or _BOUND.match(text):
+        return "bad_value"
+    if text.startswith("Expected `"):
+        return "wrong_type"
+    return "bad_value"
+
+
+def _join(where: str, rel: str) -> str:
+    if not rel:
+        return where
+    return f"{where}{rel}" if rel.startswith("[") else f"{where}.{rel}"
+
+
+def _walk(cls: type[Message], obj: Any, path: str) -> tuple[str, Any, str]:
+    """Follow msgspec's ``path`` (``$.trajectory.times``, ``$.counters[...]``) through ``obj``
+    and the type hints of ``cls``: the dotted field path, the value there and the last name.
+
+    A ``[...]`` (msgspec's "some value of this map") becomes the key of the first value that
+    does not convert to the map's value type."""
+    where, value, tp, tail = cls.__name__, obj, Any, ""
+    hints = _hints(cls)
+    for m in _PATH_PART.finditer(path):
+        name, index = m[1], m[2]
+        if name is not None:
+            tail, where = name, f"{where}.{name}"
+            value = value.get(name) if isinstance(value, dict) else getattr(value, name, None)
+            tp = _unwrap(hints.get(name, Any))
+            hints = _hints(tp) if isinstance(tp, type) and issubclass(tp, Message) else {}
+        elif index is not None:
+            i = int(index)
+            value = value[i] if isinstance(value, (list, tuple)) and i < len(value) else None
+            where = f"{where}[{i}]"
+            args = typing.get_args(tp)
+            tp = _unwrap(args[min(i, len(args) - 1)]) if args else Any
+        else:
+            args = typing.get_args(tp)
+            key = _bad_key(value, args[1] if len(args) == 2 else Any)
+            where = f"{where}[{key!r}]" if key is not None else f"{where}[...]"
+            value = value.get(key) if isinstance(value, dict) else None
+            tp = _unwrap(args[1]) if len(args) == 2 else Any
+    return where, value, tail
+
+
+def _bad_key(value: Any, value_type: Any) -> Any:
+    if not isinstance(value, dict):
+        return None
+    for k, v in value.items():
+        try:
+            msgspec.convert(v, value_type, dec_hook=_dec_hook)
+        except (msgspec.ValidationError, _FieldError):
+            return k
+    return None
+
+
+def _unwrap(tp: Any) -> Any:
+    """``tp`` without ``Annotated`` and without the ``None`` of an optional type."""
+    while True:
+        if typing.get_origin(tp) is Annotated:
+            tp = typing.get_args(tp)[0]
+            continue
+        args = typing.get_args(tp)
+        if type(None) in args and len(args) == 2:
+            tp = next(a for a in args if a is not type(None))
+            continue
+        return tp
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    hints = _HINTS.get(cls)
+    if hints is None:
+        hints = _HINTS[cls] = typing.get_type_hints(cls, include_extras=True)
+    return hints
 
 
 # --------------------------------------------------------------------------------------------
@@ -1195,78 +1323,3 @@ class RejectCounter:
         """Rejections so far."""
         with self._lock:
             return sum(self._counts.values())
-
-
-# --------------------------------------------------------------------------------------------
-# Planner node status (added with the planner node, issue 9)
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, kw_only=True)
-class PlannerStatus(Message):
-    """Reply of the planner's ``status`` queryable: what the planner node serves.
-
-    The per-task arrays (``tasks``, ``sources``, ``n_demos``, ``min_demo_duration_s``,
-    ``coverage_radius``) have one entry per task, in the same order.
-
-    Parameters
-    ----------
-    node : str
-        The planner node.
-    planner : str
-        Name of the planner serving every task.
-    params : dict of str to bool, int, float, str or None
-        Its parameters.
-    tasks : tuple of str
-        Tasks served.
-    sources : tuple of str
-        Where each task's model came from (``model:PATH``, ``sessions:DIR``,
-        ``generated:PROVIDER``, followed by how it was obtained).
-    n_demos : tuple of int
-        Demonstrations in each task's model.
-    min_demo_duration_s : tuple of floats
-        Shortest demonstration of each task (s).
-    coverage_radius : tuple of floats
-        Largest distance to the nearest training initial condition accepted per task
-        (0: not checked).
-    swaps : int
-        Successful planner swaps since the start.
-    plans_served, plans_refused : int
-        Plan requests answered with a plan, and with an error.
-    selecting : bool
-        A swap is being prepared (plans are meanwhile served by the current planner).
-    detail : str
-        The outcome of the last swap attempt, free text.
-    """
-
-    KIND: ClassVar[str] = "planner_status"
-    node: str = _spec(_check_name)
-    planner: str = _spec(_check_str)
-    params: dict[str, Any] = _spec(_OPT_SCALAR_MAP, factory=dict)  # noqa: RUF009 (a field)
-    tasks: tuple[str, ...] = _spec(_str_tuple_checker(_check_str), ())
-    sources: tuple[str, ...] = _spec(_str_tuple_checker(_check_str), ())
-    n_demos: tuple[int, ...] = _spec(_str_tuple_checker(_check_count), ())
-    min_demo_duration_s: tuple[float, ...] = _spec(_vector_checker(None), ())
-    coverage_radius: tuple[float, ...] = _spec(_vector_checker(None), ())
-    swaps: int = _spec(_check_count, 0)
-    plans_served: int = _spec(_check_count, 0)
-    plans_refused: int = _spec(_check_count, 0)
-    selecting: bool = _spec(_check_bool, False)
-    detail: str = _spec(_check_str, "")
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        self._check_lengths("PlannerStatus")
-
-    @classmethod
-    def from_wire(cls, obj: dict[Any, Any], where: str = "") -> PlannerStatus:
-        msg = super().from_wire(obj, where)
-        msg._check_lengths(where or cls.__name__)
-        return msg
-
-    def _check_lengths(self, where: str) -> None:
-        n = len(self.tasks)
-        for name in ("sources", "n_demos", "min_demo_duration_s", "coverage_radius"):
-            got = len(getattr(self, name))
-            if got != n:
-                raise _err("bad_length", f"{where}.{name}", f"{got} entries for {n} tasks")

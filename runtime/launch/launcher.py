@@ -694,9 +694,9 @@ class Launcher:
 
 # -- helpers --------------------------------------------------------------------------------
 def _message_fields(msg: Any) -> dict[str, Any]:
-    import dataclasses
+    import msgspec
 
-    return {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg)}
+    return msgspec.structs.asdict(msg)
 
 
 def _stats_summary(first: dict[str, Any] | None, last: dict[str, Any] | None) -> dict[str, Any]:

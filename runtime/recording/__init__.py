@@ -17,16 +17,17 @@ File layout
 - Header: profile ``""`` (none), library ``lfd-recorder/<lfd version> mcap-python/<version>``.
 - Metadata record ``lfd.session`` (:data:`SESSION_METADATA`), written and flushed when the
   file is opened: task, demonstration index, initial condition, the launch config (TOML text
-  and the resolved JSON), versions of lfd/zenoh/mcap/msgpack/python, the node name, the key
+  and the resolved JSON), versions of lfd/zenoh/mcap/msgspec/python, the node name, the key
   prefix and the recorded key expressions, the start wall-clock time (ns since the epoch and
   ISO 8601 UTC) and the matching ``time.monotonic_ns()``. MCAP metadata maps strings to
   strings: **every value is JSON text** (a string is stored quoted), decoded back by
   :func:`read_session`.
 - One Schema per message kind: name = the kind (``master_pose``, ...), encoding
-  ``jsonschema``, data = a JSON Schema of the msgpack map generated from the message class
-  (:func:`message_schema`). ``jsonschema`` is a well-known schema encoding of the MCAP registry;
-  msgpack is self-describing, so the schema documents rather than drives decoding. A key whose
-  payloads are not messages gets no schema (schema id 0).
+  ``jsonschema``, data = a JSON Schema of the msgpack map generated from the message class's
+  types by ``msgspec.json.schema`` (:func:`message_schema`). ``jsonschema`` is a well-known
+  schema encoding of the MCAP registry; msgpack is self-describing, so the schema documents
+  rather than drives decoding. A key whose payloads are not messages gets no schema (schema
+  id 0).
 - One Channel per concrete key (topic = the full key, e.g. ``lfd/master/right/measured_cp``),
   message encoding ``msgpack``, channel metadata ``{"kind": KIND}``.
 - Messages: the payload bytes exactly as received; ``log_time`` = reception time

@@ -3,24 +3,20 @@ and the ``lfd.session`` metadata (see :mod:`runtime.recording` for the layout)."
 
 from __future__ import annotations
 
-import dataclasses
 import datetime
 import json
 import logging
 import platform
 import struct
 import time
-import types
-import typing
 from collections.abc import Iterable, Mapping
 from functools import cache
 from pathlib import Path
 from typing import Any
 
-import msgpack
+import msgspec
 import numpy as np
 
-from runtime.bus.messages import SCHEMA_VERSION, Message
 from runtime.bus.messages import message_types as _message_types
 
 SESSION_METADATA = "lfd.session"
@@ -115,18 +111,27 @@ def _read_uint(b: bytes, i: int) -> tuple[int | None, int]:
     return None, i
 
 
+class _Header(msgspec.Struct):
+    """The three keys :func:`peek_header` reads, of any type (the rest is skipped)."""
+
+    kind: Any = None
+    seq: Any = None
+    stamp_ns: Any = None
+
+
+_HEADER = msgspec.msgpack.Decoder(_Header)
+
+
 def _peek_slow(payload: bytes) -> tuple[str | None, int | None, int | None]:
     try:
-        obj = msgpack.unpackb(payload, raw=False)
-    except Exception:  # msgpack raises several unrelated types; not a message then
+        head = _HEADER.decode(payload)
+    except (msgspec.MsgspecError, TypeError, ValueError):  # not a msgpack map, str keys, UTF-8
         return None, None, None
-    if type(obj) is not dict:
-        return None, None, None
-    kind = obj.get("kind")
+    kind = head.kind
     return (
         kind if type(kind) is str else None,
-        _count_or_none(obj.get("seq")),
-        _count_or_none(obj.get("stamp_ns")),
+        _count_or_none(head.seq),
+        _count_or_none(head.stamp_ns),
     )
 
 
@@ -143,8 +148,10 @@ def _count_or_none(value: Any) -> int | None:
 def message_schema(kind: str) -> bytes:
     """The JSON Schema (UTF-8 JSON) of the msgpack map of message ``kind``.
 
-    Generated from the message class's fields and type hints; ``bin f64le`` fields (the
-    trajectory arrays) have no JSON type and are described in words.
+    Generated from the message class's types by :func:`msgspec.json.schema`, then reduced to
+    what a viewer needs: JSON types, closed sets (``const``, ``enum``), patterns and required
+    keys. Ranges, finiteness and fixed lengths are left to the decoder and docs/protocol.md.
+    ``bin f64le`` fields (the trajectory arrays) have no JSON type and are described in words.
 
     Raises
     ------
@@ -152,47 +159,48 @@ def message_schema(kind: str) -> bytes:
         If ``kind`` is not a message kind.
     """
     cls = _message_types()[kind]
-    hints = typing.get_type_hints(cls)
-    props: dict[str, Any] = {
-        "v": {"const": SCHEMA_VERSION, "description": "schema version"},
-        "kind": {"const": kind},
-    }
-    required = ["v", "kind"]
-    for f in dataclasses.fields(cls):
-        props[f.name] = _json_type(hints.get(f.name, Any))
-        no_default = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-        if f.name in ("seq", "stamp_ns") or no_default:
-            required.append(f.name)
-    doc = (cls.__doc__ or "").strip().splitlines()
-    schema = {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": cls.__name__,
-        "description": (doc[0] if doc else kind) + " msgpack map, see docs/protocol.md.",
-        "type": "object",
-        "properties": props,
-        "required": required,
-    }
+    defs = msgspec.json.schema(cls, schema_hook=_schema_hook).get("$defs", {})
+    for name, d in defs.items():
+        doc = (d.get("description") or name).strip().splitlines()[0]
+        d["description"] = f"{doc} msgpack map, see docs/protocol.md."
+    defs = _simplify(defs, in_properties=True)
+    schema = {"$schema": "https://json-schema.org/draft/2020-12/schema", **defs.pop(cls.__name__)}
+    if defs:  # nested messages (a PlanReply's trajectory), referenced as #/$defs/<class>
+        schema["$defs"] = defs
     return json.dumps(schema, indent=None, separators=(",", ":")).encode()
 
 
-def _json_type(tp: Any) -> dict[str, Any]:
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    simple = {int: "integer", float: "number", bool: "boolean", str: "string"}
-    if tp in simple:
-        return {"type": simple[tp]}
+_SCHEMA_DROPPED = frozenset({"default", "minimum", "maximum", "minItems", "maxItems"})
+
+
+def _schema_hook(tp: Any) -> dict[str, Any]:
     if tp is np.ndarray:
         return {"description": "msgpack bin of little-endian float64 (or an array of numbers)"}
-    if isinstance(tp, type) and issubclass(tp, Message):
-        return {"type": "object", "description": f"a complete {tp.KIND} message map"}
-    if origin is typing.Union or origin is types.UnionType:
-        arms = [_json_type(a) for a in args if a is not type(None)]
-        return {"anyOf": [*arms, {"type": "null"}]} if type(None) in args else {"anyOf": arms}
-    if origin in (tuple, list):
-        return {"type": "array", "items": _json_type(args[0]) if args else {}}
-    if origin is dict:
-        return {"type": "object", "additionalProperties": _json_type(args[1]) if args else {}}
-    return {}
+    raise NotImplementedError(f"no JSON Schema for {tp!r}")
+
+
+def _simplify(node: Any, in_properties: bool = False) -> Any:
+    """``node`` of a JSON Schema without bounds and defaults; a one-value ``enum`` becomes a
+    ``const`` and a fixed-length tuple of one item type an array of that type."""
+    if isinstance(node, list):
+        return [_simplify(x) for x in node]
+    if not isinstance(node, dict):
+        return node
+    if in_properties:  # keys are names here, not schema keywords
+        return {k: _simplify(v) for k, v in node.items()}
+    out = {
+        k: _simplify(v, in_properties=k in ("properties", "$defs"))
+        for k, v in node.items()
+        if k not in _SCHEMA_DROPPED
+    }
+    enum = out.get("enum")
+    if isinstance(enum, list) and len(enum) == 1:
+        out["const"] = out.pop("enum")[0]
+    items = out.get("prefixItems")
+    if items and all(i == items[0] for i in items):
+        del out["prefixItems"]
+        out["items"] = items[0]
+    return out
 
 
 def encode_metadata(values: Mapping[str, Any]) -> dict[str, str]:
@@ -239,7 +247,7 @@ def _jsonable(value: Any) -> Any:
 
 @cache
 def software_versions() -> dict[str, str]:
-    """Versions of lfd (the ``lfd-surgical`` package), zenoh, mcap, msgpack and python."""
+    """Versions of lfd (the ``lfd-surgical`` package), zenoh, mcap, msgspec and python."""
     from importlib.metadata import PackageNotFoundError, version
 
     out = {}
@@ -247,7 +255,7 @@ def software_versions() -> dict[str, str]:
         ("lfd", "lfd-surgical"),
         ("zenoh", "eclipse-zenoh"),
         ("mcap", "mcap"),
-        ("msgpack", "msgpack"),
+        ("msgspec", "msgspec"),
     ):
         try:
             out[name] = version(dist)
