@@ -19,6 +19,7 @@ from collections.abc import Callable
 from typing import Any
 
 import msgpack
+import msgspec
 import numpy as np
 from benchlib import Column, Report, add_json_argument, time_per_call
 
@@ -113,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = {
         "python": sys.version.split()[0],
         "msgpack": ".".join(map(str, msgpack.version)),
+        "msgspec": msgspec.__version__,
         "machine": platform.machine(),
         "seconds_per_measurement": args.seconds,
     }

@@ -255,6 +255,7 @@ def _as_f64(value: Any, rel: str, ndim: int) -> np.ndarray:
 M = TypeVar("M", bound="Message")
 _REGISTRY: dict[str, type[Message]] = {}
 _PLAIN = frozenset({float, int, str, bool, type(None)})
+_KEYWORDS: dict[type, frozenset[str]] = {}  # the construction keywords of each class
 
 
 def _plain(value: Any, where: str) -> Any:
@@ -343,14 +344,16 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, kw_only=True)
         name = cls.__name__
         if not cls.KIND:
             raise TypeError(f"{name} is not a message kind (it has no KIND)")
-        init = cls.__struct_fields__
+        init = _KEYWORDS.get(cls)
+        if init is None:
+            init = _KEYWORDS[cls] = frozenset(cls.__struct_fields__) - cls._DERIVED
         d: dict[str, Any] = {"v": SCHEMA_VERSION, "kind": cls.KIND, "seq": 0}
         raw = cls._RAW
         try:
             for key, value in kwargs.items():
-                if key not in init or key in cls._DERIVED:
+                if key not in init:
                     raise TypeError(f"{name}() got an unexpected keyword argument {key!r}")
-                d[key] = value if key in raw else _plain(value, key)
+                d[key] = value if type(value) in _PLAIN or key in raw else _plain(value, key)
             if "stamp_ns" not in d:
                 d["stamp_ns"] = time.monotonic_ns()
             cls._prepare(d)
@@ -998,7 +1001,8 @@ class PlannerStatus(Message, kw_only=True):
 # --------------------------------------------------------------------------------------------
 
 _ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
-_DECODERS: dict[type[Message], msgspec.msgpack.Decoder[Any]] = {}
+_DECODERS: dict[Any, tuple[Callable[[Any], Any], type[Message]]] = {}
+"""``expected`` (a registered class or its KIND) -> (its typed decoder's decode, the class)."""
 
 
 class _Head(msgspec.Struct):
@@ -1028,11 +1032,12 @@ def encode(msg: Message) -> bytes:
     return _ENCODER.encode(msg)
 
 
-def _decoder(cls: type[Message]) -> msgspec.msgpack.Decoder[Any]:
-    dec = _DECODERS.get(cls)
-    if dec is None:
-        dec = _DECODERS[cls] = msgspec.msgpack.Decoder(cls, dec_hook=_dec_hook)
-    return dec
+def _decoder(cls: type[Message]) -> tuple[Callable[[Any], Any], type[Message]]:
+    entry = _DECODERS.get(cls)
+    if entry is None:
+        entry = (msgspec.msgpack.Decoder(cls, dec_hook=_dec_hook).decode, cls)
+        _DECODERS[cls] = _DECODERS[cls.KIND] = entry
+    return entry
 
 
 def decode(payload: bytes | bytearray | memoryview, expected: type[M] | str | None = None) -> M:
@@ -1055,13 +1060,16 @@ def decode(payload: bytes | bytearray | memoryview, expected: type[M] | str | No
     MessageError
         With ``reason`` in :data:`REASONS`.
     """
-    cls = _REGISTRY.get(expected) if type(expected) is str else expected
-    if cls is None or _REGISTRY.get(cls.KIND) is not cls:
-        cls = _class_of(payload, expected)
+    entry = _DECODERS.get(expected)  # the fast path: a kind decoded before
+    if entry is None:
+        cls = _REGISTRY.get(expected) if type(expected) is str else expected
+        if cls is None or _REGISTRY.get(cls.KIND) is not cls:
+            cls = _class_of(payload, expected)
+        entry = _decoder(cls)
     try:
-        return _decoder(cls).decode(payload)
+        return entry[0](payload)
     except (msgspec.MsgspecError, TypeError, ValueError) as exc:  # ValueError: bad UTF-8
-        raise _decode_error(payload, exc, cls) from None
+        raise _decode_error(payload, exc, entry[1]) from None
 
 
 def _class_of(payload: Any, expected: type[Message] | str | None) -> type[Message]:
