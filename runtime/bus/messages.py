@@ -1209,7 +1209,7 @@ def _walk(cls: type[Message], obj: Any, path: str) -> tuple[str, Any, str]:
             i = int(index)
             value = value[i] if isinstance(value, (list, tuple)) and i < len(value) else None
             where = f"{where}[{i}]"
-            args = typing.get_args(tp)
+            args = [a for a in typing.get_args(tp) if a is not Ellipsis]  # tuple[T, ...]: T
             tp = _unwrap(args[min(i, len(args) - 1)]) if args else Any
         else:
             args = typing.get_args(tp)
