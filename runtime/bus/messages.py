@@ -935,7 +935,6 @@ class Heartbeat(Message, kw_only=True):
     state: OperatingStateName = "ENABLED"
 
 
-
 class PlannerStatus(Message, kw_only=True):
     """Reply of the planner's ``status`` queryable: what the planner node serves.
 

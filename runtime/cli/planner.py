@@ -207,7 +207,7 @@ def _plan(session: Any, keys: Any, args: argparse.Namespace, request: Any) -> in
 
 def _fields(msg: Any) -> dict[str, Any]:
     """A message as JSON-able data: its wire map, float arrays (``bin``) as lists."""
-    import msgpack
+    import msgspec
     import numpy as np
 
     from runtime.bus.messages import encode
@@ -221,7 +221,7 @@ def _fields(msg: Any) -> dict[str, Any]:
             return [plain(v) for v in value]
         return value
 
-    return plain(msgpack.unpackb(encode(msg), raw=False))
+    return plain(msgspec.msgpack.decode(encode(msg)))
 
 
 _ACTIONS = {"select": _select, "status": _status, "plan": _plan}
