@@ -168,7 +168,7 @@ def _write(files: list[Path], out: Path, args: argparse.Namespace, ports: dict) 
     from runtime.nodes.rerun_sink import open_stream
 
     save = out if (args.out is not None or args.web) else None
-    rec = open_stream("lfd/view", path=save, connect=args.connect)
+    rec = open_stream("lfd-view", path=save, connect=args.connect)
     try:
         rows, errors = convert(
             files, rec, max_rate_hz=args.max_rate_hz, ports=ports, model=args.model

@@ -111,7 +111,7 @@ class RerunBridgeNode(Node):
         self.core = RerunCore(self.keys.prefix, max_rate_hz=p.max_rate_hz, ports=ports)
         self.path = self._resolve_out() if p.save else None
         self.rec = open_stream(
-            f"lfd/{self.context.system_name or self.keys.prefix}",
+            "lfd-" + (self.context.system_name or self.keys.prefix).replace("/", "-"),
             path=self.path,
             connect=p.connect,
         )

@@ -204,7 +204,7 @@ class RerunCore:
         if not (max_rate_hz >= 0 and math.isfinite(max_rate_hz)):
             raise ValueError(f"max_rate_hz: expected a finite rate >= 0, got {max_rate_hz!r}")
         self.keys = Keys(prefix)
-        self.min_period_s = 1.0 / max_rate_hz if max_rate_hz > 0 else 0.0
+        self.min_period_ns = round(1e9 / max_rate_hz) if max_rate_hz > 0 else 0
         self.t0_ns = t0_ns
         self.ports: dict[str, np.ndarray] = {}
         self._estimators = {arm: PortEstimator() for arm in ARMS}
@@ -212,7 +212,7 @@ class RerunCore:
         self._rows: list[Row] = []
         self._statics: list[Static] = []
         self._styled: set[str] = set()
-        self._last_kept: dict[str, float] = {}
+        self._last_kept: dict[str, int] = {}
         self._paths: dict[str, str] = {}
         self.counts = {"added": 0, "decimated": 0, "ignored": 0, "rows": 0}
         for arm, port in (ports or {}).items():
@@ -247,13 +247,14 @@ class RerunCore:
 
         ``stamp_ns`` overrides the message's own ``stamp_ns`` as its time.
         """
-        t = self.time_of(msg.stamp_ns if stamp_ns is None else stamp_ns)
+        ns = msg.stamp_ns if stamp_ns is None else stamp_ns
         if isinstance(msg, HIGH_RATE_KINDS):
             last = self._last_kept.get(key)
-            if last is not None and 0.0 <= t - last < self.min_period_s:
+            if last is not None and 0 <= ns - last < self.min_period_ns:
                 self.counts["decimated"] += 1
                 return False
-            self._last_kept[key] = t
+            self._last_kept[key] = ns
+        t = self.time_of(ns)
         path = self._paths.get(key) or self._paths.setdefault(key, entity_path(self.keys, key))
         handler = _HANDLERS.get(type(msg))
         if handler is None:
