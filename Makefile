@@ -20,6 +20,7 @@ demo: $(STAMP)
 	$(BIN)/lfd eval --out $(OUT)/eval
 
 test: $(STAMP)
+	sh tools/ensure_chromium.sh
 	$(BIN)/python -m pytest -q -m "not slow"
 
 lint: $(STAMP)

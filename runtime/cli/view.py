@@ -178,7 +178,7 @@ def _write(files: list[Path], out: Path, args: argparse.Namespace, ports: dict) 
         rec.disconnect()
     for error in errors:
         print(f"lfd view: {error}", file=sys.stderr)
-    where = ", ".join(str(x) for x in (args.out, args.connect) if x is not None) or "the viewer"
+    where = ", ".join(str(x) for x in (save, args.connect) if x is not None)
     print(f"lfd view: {len(files) - len(errors)} session(s), {rows} rows -> {where}")
     return EXIT_BAD_FILE if errors else EXIT_OK
 

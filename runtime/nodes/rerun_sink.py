@@ -55,17 +55,11 @@ def default_blueprint() -> rrb.Blueprint:
         ],
     )
     series = rrb.Vertical(
-        rrb.TimeSeriesView(
-            name="tracking error (mm)", origin="/slave", contents="+ /slave/*/*/tracking_error_mm"
-        ),
-        rrb.TimeSeriesView(
-            name="loop lateness p99 (us)",
-            origin="/stats",
-            contents="+ /stats/*/lateness_p99_us",
-        ),
-        rrb.TextLogView(
-            name="events", contents=["+ /session/**", "+ /fault/**", "+ /*/operating_state"]
-        ),
+        # Entity filters only know a trailing /** (no * inside a path): the only scalars
+        # under /slave are the tracking errors; /stats holds every node's statistics.
+        rrb.TimeSeriesView(name="tracking error (mm)", origin="/slave", contents="+ /slave/**"),
+        rrb.TimeSeriesView(name="node statistics", origin="/stats", contents="+ /stats/**"),
+        rrb.TextLogView(name="events", contents="+ /**"),
     )
     return rrb.Blueprint(
         rrb.Horizontal(scene, series, column_shares=[3, 2]),
@@ -202,7 +196,8 @@ def serve_web(
 
 def web_url(web_port: int, grpc_port: int) -> str:
     """The address of the web viewer of :func:`serve_web`, connected to its gRPC server."""
-    return f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+    proxy = f"rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+    return f"http://127.0.0.1:{web_port}/?url={proxy}"
 
 
 _CHUNK_LINE = re.compile(r"with (\d+) rows \(.*?\) - (\S+) - data columns: \[(.*)\]")
