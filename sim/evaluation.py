@@ -8,8 +8,9 @@ task success (two turns and no collision for the looping tasks, touch reached fo
 return). A second table does the same on real human handwriting (letters2d), where no task
 success is defined.
 
-``lfd eval --out DIR`` writes ``DIR/eval.json``, ``DIR/report.md`` and PNG figures like the
-paper's Figs. 4-6.
+``lfd eval --out DIR`` writes ``DIR/eval.json``, ``DIR/report.md``, ``DIR/eval.rrd`` (Rerun:
+demonstrations, reference, plans; see ``sim/eval_rerun.py``) and PNG figures like the paper's
+Figs. 4-6.
 """
 
 from __future__ import annotations
@@ -339,5 +340,8 @@ def run(args: argparse.Namespace) -> int:
 
             figures = write_figures(args.out, artefacts, params)
         report = write_report(args.out, payload, figures)
-        print(f"\nwrote {args.out / 'eval.json'}, {report} and {len(figures)} figure(s)")
+        from sim.eval_rerun import write_rrd
+
+        rrd = write_rrd(args.out, artefacts, params)
+        print(f"\nwrote {args.out / 'eval.json'}, {report}, {rrd} and {len(figures)} figure(s)")
     return 0

@@ -366,15 +366,22 @@ def planner_items(planner: Any, path: str = "/model") -> list[Item]:
         return items
     arms = ARMS[: dims // 3]
     if reference is not None and np.ndim(reference) == 2 and np.shape(reference)[1] >= dims:
-        items += _static_strips(f"{path}/reference", np.asarray(reference)[:, :dims], arms, 0.0012)
+        items += static_strips(f"{path}/reference", np.asarray(reference)[:, :dims], arms, 0.0012)
     if normalised is not None:
         for m, demo in enumerate(np.asarray(normalised)):
-            items += _static_strips(f"{path}/demonstrations/{m}", demo, arms, 0.0004)
+            items += static_strips(f"{path}/demonstrations/{m}", demo, arms, 0.0004)
     return items
 
 
-def _static_strips(path: str, states: np.ndarray, arms: Sequence[str], radius: float) -> list[Item]:
-    colours = _STYLE["plan"][0]
+def static_strips(
+    path: str,
+    states: np.ndarray,
+    arms: Sequence[str],
+    radius: float,
+    colours: Mapping[str, tuple[int, int, int]] | None = None,
+) -> list[Item]:
+    """Static line strips, one per arm at ``{path}/{arm}``, of ``states`` (N, 3 len(arms))."""
+    colours = colours or _STYLE["plan"][0]
     return [
         Static(
             f"{path}/{arm}",

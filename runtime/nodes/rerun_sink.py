@@ -74,6 +74,7 @@ def open_stream(
     path: str | Path | None = None,
     connect: str | None = None,
     recording_id: str | None = None,
+    blueprint: rrb.Blueprint | None = None,
 ) -> rr.RecordingStream:
     """A recording stream writing ``path`` (``.rrd``) and/or streaming to ``connect``.
 
@@ -87,6 +88,8 @@ def open_stream(
         gRPC URL of a viewer (``rerun+http://HOST:PORT/proxy``).
     recording_id : str or None
         Rerun's recording id; default a fresh one.
+    blueprint : Blueprint or None
+        The default layout; default :func:`default_blueprint`.
     """
     if path is None and connect is None:
         raise ValueError("open_stream: give a file path, a viewer address, or both")
@@ -97,7 +100,7 @@ def open_stream(
         sinks.append(rr.FileSink(str(path)))
     if connect is not None:
         sinks.append(rr.GrpcSink(connect))
-    rec.set_sinks(*sinks, default_blueprint=default_blueprint())
+    rec.set_sinks(*sinks, default_blueprint=blueprint or default_blueprint())
     return rec
 
 

@@ -69,3 +69,19 @@ def test_report_and_figures_are_written(evaluation) -> None:
             png = out / name
             assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
             assert name in report
+
+
+def test_the_rerun_recording_holds_demonstrations_reference_and_plans(evaluation) -> None:
+    from runtime.nodes.rerun_sink import rrd_rows
+
+    out, result, _ = evaluation
+    rows = rrd_rows(out / "eval.rrd")
+    for task in TASKS:
+        demos = [e for e in rows if e.startswith(f"/{task}/demonstrations/")]
+        assert len([e for e in demos if e.endswith("/right")]) == 9, task
+        assert rows[f"/{task}/model/reference/right"]["LineStrips3D:strips"] == 1
+        plans = [
+            e for e in rows if e.startswith(f"/{task}/plans/dtw_lwr/") and e.endswith("/right")
+        ]
+        assert len(plans) == len(result["tasks"][task]["dtw_lwr"]["trials"]) == 9
+    assert "/looping_two_arms/model/reference/left" in rows
