@@ -195,15 +195,22 @@ def test_lfd_view_converts_sessions_and_names_a_bad_file(tmp_path: Path) -> None
     home.mkdir()
     env = {k: v for k, v in os.environ.items() if not k.startswith("XDG_")}
     env["HOME"] = str(home)
+    from runtime.planning import get_planner
+    from sim.tasks import generate_demonstrations
+
+    demos = generate_demonstrations("touch_and_return", n_demos=3, seed=0)
+    get_planner("dtw_lwr").fit(demos).save(tmp_path / "model.npz")
     cmd = [sys.executable, "-m", "runtime.cli.main", "view", str(tmp_path / "demo_000.mcap"),
            str(tmp_path / "demo_001.mcap"), "-o", str(tmp_path / "v.rrd"), "--port",
-           "right=0.16,0,0.03"]  # fmt: skip
+           "right=0.16,0,0.03", "--model", str(tmp_path / "model.npz")]  # fmt: skip
     done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     rows = rrd_rows(tmp_path / "v.rrd")
     assert rows["/slave/right/measured_cp"]["Points3D:positions"] == 40 + 20  # 100 rows/s
     assert rows["/session/event"]["TextLog:text"] == 4
     assert rows["/session/file"]["TextLog:text"] == 2
+    assert rows["/model/reference/right"]["LineStrips3D:strips"] == 1
+    assert {f"/model/demonstrations/{m}/right" for m in range(3)} <= set(rows)
     assert not list(home.rglob("*")), "the Rerun SDK wrote into HOME (analytics?)"
 
     bad = subprocess.run(
