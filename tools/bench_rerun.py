@@ -13,7 +13,8 @@ Three measurements in one run:
   the slave's loop lateness (p50, p99, max since it started, from its last Stats) and late
   ticks; for the bridge, its process CPU (``/proc``) over the phase and per row it sent.
 - ``probe``: the machine's speed in the same run, encode + decode of one SlaveState (µs);
-  the aims are ratios to it (``cpu_per_row / probe``).
+  the aims are ratios to it (``cpu_per_row / probe``); the machine block also has
+  ``benchlib.speed_probe`` (the probe every benchmark prints).
 
 Usage::
 
@@ -35,7 +36,7 @@ import numpy as np
 import zenoh
 from bench_roundtrip import NodeProc, free_port, wait_alive
 from bench_teleop import node_row, process_cpu_s
-from benchlib import machine_info
+from benchlib import format_probe, loadavg, machine_info, speed_probe
 
 from runtime.bus.messages import SlaveState, Stats, decode, encode
 from runtime.bus.zenoh_config import ZenohSection
@@ -178,7 +179,7 @@ def run(seconds: float, n_core: int) -> dict[str, Any]:
             "bridge_cpu_per_row_over_probe": round(per_row / probe, 2) if per_row else None,
             "slave_p99_with_over_without": _ratio(live, "lateness_p99_us"),
         },
-        "machine": machine_info(loadavg=os.getloadavg()),
+        "machine": machine_info(loadavg=loadavg(), speed_probe=speed_probe()),
     }
 
 
@@ -210,6 +211,7 @@ def format_table(report: dict[str, Any]) -> str:
     lines.append("")
     lines.append(f"probe (SlaveState encode+decode): {report['probe_us']} us; "
                  f"ratios {json.dumps(report['ratios'])}")  # fmt: skip
+    lines.append(format_probe(report["machine"]["speed_probe"]))
     lines.append(f"load average {report['machine']['loadavg']}")
     return "\n".join(lines)
 

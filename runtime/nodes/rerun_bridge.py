@@ -24,11 +24,12 @@ messages not shown (heartbeats), and the base ``rejected.*`` for payloads that d
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
+import msgspec
 import zenoh
+from msgspec import Meta
 
 from runtime.bus.messages import ARMS, MessageError, decode
 from runtime.bus.node import Node, RawInbox
@@ -54,34 +55,31 @@ def high_rate_keys(prefix: str) -> list[str]:
     return keys
 
 
-@dataclass(frozen=True)
-class RerunParams:
+class RerunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters of :class:`RerunBridgeNode`."""
 
-    out: Path | None = field(
-        default=None,
-        metadata={"help": "the .rrd file (default <system output>/rerun/bus.rrd)"},
-    )
-    save: bool = field(default=True, metadata={"help": "write the .rrd file"})
-    connect: str | None = field(
-        default=None,
-        metadata={"help": "gRPC URL of a live viewer, e.g. rerun+http://127.0.0.1:9876/proxy"},
-    )
-    max_rate_hz: float = field(
-        default=50.0,
-        metadata={"min": 1.0, "max": 1000.0, "help": "rows per second per high-rate stream"},
-    )
-    flush_interval_s: float = field(
-        default=0.25, metadata={"min": 0.01, "max": 5.0, "help": "send the batched rows this often"}
-    )
-    right_port: tuple[float, float, float] | None = field(
-        default=None,
-        metadata={"help": "right port (m) for the shaft; default estimated from the tips"},
-    )
-    left_port: tuple[float, float, float] | None = field(
-        default=None,
-        metadata={"help": "left port (m) for the shaft; default estimated from the tips"},
-    )
+    out: Annotated[
+        Path | None, Meta(description="the .rrd file (default <system output>/rerun/bus.rrd)")
+    ] = None
+    save: Annotated[bool, Meta(description="write the .rrd file")] = True
+    connect: Annotated[
+        str | None,
+        Meta(description="gRPC URL of a live viewer, e.g. rerun+http://127.0.0.1:9876/proxy"),
+    ] = None
+    max_rate_hz: Annotated[
+        float, Meta(ge=1.0, le=1000.0, description="rows per second per high-rate stream")
+    ] = 50.0
+    flush_interval_s: Annotated[
+        float, Meta(ge=0.01, le=5.0, description="send the batched rows this often")
+    ] = 0.25
+    right_port: Annotated[
+        tuple[float, float, float] | None,
+        Meta(description="right port (m) for the shaft; default estimated from the tips"),
+    ] = None
+    left_port: Annotated[
+        tuple[float, float, float] | None,
+        Meta(description="left port (m) for the shaft; default estimated from the tips"),
+    ] = None
 
     def __post_init__(self) -> None:
         if not self.save and self.connect is None:

@@ -442,19 +442,32 @@ def _on_trajectory(core: RerunCore, path: str, t: float, msg: TrajectoryMsg) -> 
     core.diagnostics(f"{path}/diagnostics", t, msg.diagnostics)
 
 
+_PLAN_SCALARS = ("plan_ms", "n_in_kernel", "nearest_distance", "coverage_radius")
+
+
 def _on_plan(core: RerunCore, path: str, t: float, msg: PlanReply) -> None:
     traj = msg.trajectory
     if not msg.ok or traj is None:
-        core.text(f"{path}/log", t, f"plan {msg.request_id} failed: {msg.error}", "ERROR")
+        code = f" ({msg.code})" if getattr(msg, "code", "") else ""
+        core.text(f"{path}/log", t, f"plan {msg.request_id} failed{code}: {msg.error}", "ERROR")
         return
+    planner = getattr(msg, "planner", "") or traj.planner or "?"
+    task = getattr(msg, "task", "")
     core.text(
         f"{path}/log",
         t,
-        f"plan {msg.request_id} by {traj.planner or '?'}: {traj.n_steps} steps, "
-        f"{traj.times[-1]:.2f} s, arms {', '.join(traj.arms)}",
+        f"plan {msg.request_id} by {planner}{' for ' + task if task else ''}: {traj.n_steps} "
+        f"steps, {traj.times[-1]:.2f} s, arms {', '.join(traj.arms)}",
     )
     core.strips(path, t, traj.arms, traj.states)
     core.diagnostics(f"{path}/diagnostics", t, traj.diagnostics)
+    for name in _PLAN_SCALARS:  # the reply's own fields (planner node, issue 9), when set
+        value = getattr(msg, name, None)
+        if value is not None and not (name == "plan_ms" and value == 0.0):
+            core.scalar(f"{path}/{name}", t, value)
+    weights = getattr(msg, "weights", ())
+    if len(weights):
+        core.bars(f"{path}/weights", t, np.asarray(weights, dtype=float))
 
 
 def _on_stats(core: RerunCore, path: str, t: float, msg: Stats) -> None:

@@ -19,13 +19,15 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
+import msgspec
 import pytest
+import zenoh
 
 from runtime.bus.node import Node
+from runtime.bus.zenoh_config import ZenohSection
 
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
@@ -34,11 +36,10 @@ TIMEOUT_S = 60.0
 
 
 # -- a node kind that never comes alive -----------------------------------------------------
-@dataclass(frozen=True)
-class BadSetupParams:
+class BadSetupParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """``raise``: setup raises (exit 1); ``hang``: setup never returns and ignores SIGINT."""
 
-    mode: str = field(default="raise", metadata={"choices": ["raise", "hang"]})
+    mode: Literal["raise", "hang"] = "raise"
 
 
 class BadSetupNode(Node):
@@ -363,9 +364,19 @@ def test_sigint_to_the_launcher_leaves_no_process(
     assert text.index("b is alive") < text.index("started c")
     pids = node_pids(tmp_path, ["a", "b", "c"])
     assert all(is_running(p) for p in pids.values())
+    # While it runs, endpoint.json says where a client joins; a session connecting there sees
+    # every node.
+    endpoint = json.loads((tmp_path / "out" / "endpoint.json").read_text())
+    assert endpoint["prefix"] == "test/sys" and endpoint["pid"] == launcher.proc.pid
+    with zenoh.open(ZenohSection(connect=endpoint["connect"]).to_zenoh_config()) as session:
+        replies = session.liveliness().get("test/sys/alive/*", timeout=5.0)
+        alive = sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok)
+    assert alive == ["a", "b", "c"]
     launcher.signal(signal.SIGINT)
     assert launcher.wait() == 0, launcher.text
     assert "stopped by SIGINT" in launcher.text
+    assert not (tmp_path / "out" / "endpoint.json").exists()  # nothing listens there now
+    assert summary(tmp_path)["rendezvous"] == endpoint["connect"][0]
     assert not [p for p in pids.values() if is_running(p)]
     assert processes_mentioning(str(tmp_path / "out")) == []
     assert "[a]" not in launcher.text  # --quiet: node output only in the log files

@@ -80,7 +80,9 @@ def test_bus_stream_lands_in_the_rrd_under_the_documented_paths(
         planner="nearest",
         diagnostics={"plan_ms": 0.5, "weights[0]": 0.25, "weights[1]": 0.75},
     )
-    plans.put(encode(PlanReply(request_id="r1", ok=True, trajectory=traj)))
+    reply = PlanReply(request_id="r1", ok=True, trajectory=traj, planner="nearest",
+                      task="touch_and_return", plan_ms=0.4, weights=(0.0, 1.0, 0.0))  # fmt: skip
+    plans.put(encode(reply))
     move.put(encode(traj))
     events.put(encode(SessionEvent(event="demo_end", task="touch_and_return", demo_index=0)))
 
@@ -107,5 +109,7 @@ def test_bus_stream_lands_in_the_rrd_under_the_documented_paths(
     assert rows["/planner/plans/diagnostics/weights"]["BarChart:values"] == 1
     assert rows["/planner/plans/diagnostics/plan_ms"]["Scalars:scalars"] == 1
     assert rows["/planner/plans/log"]["TextLog:text"] == 1
+    assert rows["/planner/plans/weights"]["BarChart:values"] == 1  # the reply's kernel weights
+    assert rows["/planner/plans/plan_ms"]["Scalars:scalars"] == 1
     assert rows["/scene/ports/right"]["Points3D:positions"] == 1
     assert rows["/stats/viz/counters/rerun.decoded"]["Scalars:scalars"] >= 1
