@@ -1330,6 +1330,8 @@ class RejectCounter:
         """Rejections so far."""
         with self._lock:
             return sum(self._counts.values())
+
+
 ReplayCommand = Literal["pause", "resume", "toggle", "step", "stop"]
 REPLAY_COMMANDS: tuple[str, ...] = get_args(ReplayCommand)
 """Commands of :class:`ReplayControl` (a closed set)."""
