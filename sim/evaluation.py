@@ -235,6 +235,38 @@ def letters_table(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def tuning_table(results: dict[str, Any]) -> str:
+    """What self-tuning planners chose at ``fit`` (``Trial.fit``), over the held-out trials:
+    median d and reg, alignment rounds, demonstrations dropped, and the cross-validation
+    curve of the first trial (rows d, columns reg; mean leave-one-out error, metres)."""
+    lines = [
+        "| task | planner | d (median) | reg (median) | rounds (max) | converged | dropped |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    curves = []
+    for task, per_planner in results.items():
+        for name, r in per_planner.items():
+            fits = [t["fit"] for t in r["trials"] if t.get("fit")]
+            if not fits or "d" not in fits[0]:
+                continue
+            lines.append(
+                f"| {task} | {name} | {np.median([f['d'] for f in fits]):.4g} "
+                f"| {np.median([f['reg'] for f in fits]):.3g} "
+                f"| {max(f['n_iter'] for f in fits)} "
+                f"| {sum(f['converged'] for f in fits)}/{len(fits)} "
+                f"| {sum(len(f['dropped']) for f in fits)} |"
+            )
+            first = fits[0]
+            if first["cv_errors"]:
+                rows = [
+                    f"  d={d:<9.4g} " + " ".join(f"{e * 1e3:8.3f}" for e in errs)
+                    for d, errs in zip(first["cv_d_grid"], first["cv_errors"], strict=True)
+                ]
+                head = "  reg:        " + " ".join(f"{g:8.2g}" for g in first["cv_reg_grid"])
+                curves.append(f"{task} / {name}, trial 1 (mm):\n{head}\n" + "\n".join(rows))
+    return "\n".join(lines) + ("\n\n```\n" + "\n\n".join(curves) + "\n```" if curves else "")
+
+
 def write_report(out: Path, payload: dict[str, Any], figures: list[Path]) -> Path:
     """Write ``report.md`` with both tables and links to the figures."""
     parts = [
@@ -247,6 +279,10 @@ def write_report(out: Path, payload: dict[str, Any], figures: list[Path]) -> Pat
         "1/T sum ||d^3 xi/ds^3|| in normalised time s in [0, 1] (metres).",
         "",
         task_table(payload["tasks"]),
+        "",
+        "## Kernel tuning at fit (leave-one-out over the training demonstrations)",
+        "",
+        tuning_table(payload["tasks"]),
         "",
     ]
     if payload.get("letters"):
@@ -327,6 +363,8 @@ def run(args: argparse.Namespace) -> int:
         "wall_s": time.perf_counter() - started,
     }
     print(task_table(results))
+    print()
+    print(tuning_table(results))
     if letters:
         print()
         print(letters_table(letters))

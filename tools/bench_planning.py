@@ -2,7 +2,10 @@
 
 - planning latency: ``plan`` on a fitted planner (8 demonstrations; N = 200 and 1000 steps;
   D = 3 and 6), median and 99th percentile over ``--calls`` calls, from initial conditions
-  inside the training cloud;
+  inside the training cloud; beside it, in the same run and interleaved call by call, a
+  plain weighted sum of the same time-normalised demonstrations (``w @ Y``, the least any
+  planner of this kind must do), and the ratio of the two medians (robust on a shared
+  machine: aim at most 3);
 - learning time: ``fit`` on 9 demonstrations of 1000 samples (median of ``--repeat``);
 - DTW of two 1000-sample sequences (D = 3 and D = 1): :func:`plugins.dtw_lwr.dtw` (eq. 6,
   cost + path) beside dtaidistance's C DTW on the same data, and the ratio ours / theirs.
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -30,11 +34,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from benchlib import machine_info
 
 from plugins.dtw_lwr import DTWLWRPlanner, dtw
 from runtime.planning import Demonstration
 
-PLAN_TARGET_MS = 1.0
+PLAN_TARGET_MS = 0.1  # at N = 1000, D = 6, M = 8
+PLAN_TARGET_RATIO = 3.0  # plan median / plain weighted sum median
 FIT_TARGET_S = 1.0
 DTW_TARGET_RATIO = 2.0
 
@@ -84,15 +90,21 @@ def bench_plan(n_steps: int, n_dims: int, n_demos: int, calls: int, seed: int) -
         ics.mean(axis=0) + 0.5 * (ics[rng.integers(len(ics))] - ics.mean(axis=0))
         for _ in range(min(calls, 64))
     ]
+    flat = planner.lwr_states_.reshape(planner.lwr_states_.shape[0], -1)
+    weights = np.full(flat.shape[0], 1.0 / flat.shape[0])
     for q in queries[:8]:  # warm-up
         planner.plan(q)
-    times = []
+        weights @ flat
+    times, sums = [], []
     for i in range(calls):
         q = queries[i % len(queries)]
         start = time.perf_counter()
         planner.plan(q)
-        times.append(time.perf_counter() - start)
-    ms = np.array(times) * 1e3
+        mid = time.perf_counter()
+        weights @ flat
+        sums.append(time.perf_counter() - mid)
+        times.append(mid - start)
+    ms, sum_ms = np.array(times) * 1e3, np.array(sums) * 1e3
     return {
         "n_steps": n_steps,
         "n_dims": n_dims,
@@ -101,7 +113,10 @@ def bench_plan(n_steps: int, n_dims: int, n_demos: int, calls: int, seed: int) -
         "median_ms": float(np.median(ms)),
         "p99_ms": float(np.percentile(ms, 99)),
         "max_ms": float(ms.max()),
+        "weighted_sum_median_ms": float(np.median(sum_ms)),
+        "ratio_to_weighted_sum": float(np.median(ms) / np.median(sum_ms)),
         "target_ms": PLAN_TARGET_MS,
+        "target_ratio": PLAN_TARGET_RATIO,
     }
 
 
@@ -119,6 +134,8 @@ def bench_fit(
         "n_steps": planner.n_steps,
         "n_iter": planner.n_iter_,
         "converged": planner.converged_,
+        "d": planner.d_,
+        "reg": planner.reg_,
         "median_s": float(np.median(times)),
         "max_s": float(max(times)),
         "target_s": FIT_TARGET_S,
@@ -174,6 +191,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "python": sys.version.split()[0],
         "numpy": np.__version__,
         "machine": platform.machine(),
+        "machine_info": machine_info(loadavg=list(os.getloadavg()), numpy=np.__version__),
         "plan": plan_rows,
         "fit": fit_row,
         "dtw": dtw_rows,
@@ -182,11 +200,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 def print_table(report: dict[str, Any]) -> None:
     """The report as three small tables."""
-    print(f"{'plan: N':>10} {'D':>3} {'M':>3} {'calls':>6} {'median ms':>10} {'p99 ms':>8}")
+    print(
+        f"{'plan: N':>10} {'D':>3} {'M':>3} {'calls':>6} {'median ms':>10} {'p99 ms':>8} "
+        f"{'w@Y ms':>8} {'ratio':>6}"
+    )
     for r in report["plan"]:
         print(
             f"{r['n_steps']:>10} {r['n_dims']:>3} {r['n_demos']:>3} {r['calls']:>6} "
-            f"{r['median_ms']:>10.4f} {r['p99_ms']:>8.4f}"
+            f"{r['median_ms']:>10.4f} {r['p99_ms']:>8.4f} {r['weighted_sum_median_ms']:>8.4f} "
+            f"{r['ratio_to_weighted_sum']:>6.2f}"
         )
     f = report["fit"]
     print(

@@ -9,9 +9,29 @@
 steps 2 and 3 repeat until the time maps stop changing or ``max_iter`` rounds.
 
 Demonstrations come with different lengths and sample rates, so before DTW each one is
-resampled onto one common time step, ``dt = median(T^j) / (N - 1)`` (the reference's own
-step): sequence lengths then reflect durations, and one DTW step (1, 1) means "same speed".
-The slope constraint of eq. 6 can only align durations within 1/2..2 of the reference's.
+resampled. Two modes (``time_mode``):
+
+- ``"resample"`` (default): each demonstration is resampled to N samples over its own
+  duration (the phase of eq. 3), so every DTW compares two sequences of N samples. The slope
+  constraint of eq. 6 then bounds the *local* speed ratio (1/2..2 of the demonstration's own
+  mean speed), not the ratio of total durations: demonstrations of any duration align.
+- ``"common_step"``: each one is resampled onto one common time step,
+  ``dt = median(T^j) / (N - 1)`` (the reference's own step): sequence lengths then reflect
+  durations, and one DTW step (1, 1) means "same speed". The slope constraint can only
+  align durations within 1/2..2 of the reference's; a demonstration outside is dropped with
+  a warning naming it (``strict=True``: a :class:`PlanningError` instead).
+
+Re-centring (``recentre``, default on): the reference is an average of the demonstrations
+read at their time maps, so nothing ties its own time axis down, and iterating steps 2-3
+lets it drift (a reference that slows down where the demonstrations do, round after round).
+After every round the time maps are composed with the inverse of their mean phase map
+(phase = tau^j / T^j), which keeps the mean time map at the identity: the reference then
+runs at the demonstrations' average pace. The discrete DTW paths can still flip between
+two near-equal alignments of one stretch from round to round (a limit cycle of 1-4 steps);
+with re-centring on, a round that does not shrink the largest change of a time map by at
+least 10 % is averaged with the previous maps (a relaxation step: the flip halves every
+round), so the rounds converge (``converged``, ``n_iter`` and the per-round ``shifts``
+report it).
 
 A warping path is strictly increasing in both indices, but a (2, 1) step skips a reference
 index and a (1, 2) step skips a demonstration sample. The time map tau_i^j is therefore the
@@ -23,6 +43,7 @@ or skipped samples reaches what LWR averages.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -58,6 +79,13 @@ class Alignment:
         Rounds of steps 2-3 performed.
     converged : bool
         True if the last round left every time map unchanged (within ``tol``).
+    kept : ndarray of shape (M,), dtype int
+        Indices (into the demonstrations given) of the demonstrations aligned; the other
+        fields hold these only.
+    dropped : list of str
+        One line per demonstration left out (its name and why).
+    shifts : list of float
+        Largest change of a time map in each round, in reference steps.
     """
 
     reference: np.ndarray
@@ -68,6 +96,15 @@ class Alignment:
     time_step: float
     n_iter: int
     converged: bool
+    kept: np.ndarray
+    dropped: list[str]
+    shifts: list[float]
+
+
+_CONTRACTION = 0.9  # a round whose shift is not below this share of the last one is damped
+
+TIME_MODES = ("resample", "common_step")
+"""Accepted values of ``time_mode`` (see the module docstring)."""
 
 
 def demo_name(demo: Demonstration, j: int) -> str:
@@ -158,25 +195,80 @@ def smooth_time_map(index: np.ndarray, sigma: float) -> np.ndarray:
     return smoothed
 
 
-def check_durations(demos: Sequence[Demonstration], n_steps: int, time_step: float) -> None:
-    """Raise unless every demonstration can be aligned to the reference under eq. 6.
+def duration_problem(demo: Demonstration, name: str, n_steps: int, time_step: float) -> str:
+    """Why ``demo`` cannot be aligned on the common time step under eq. 6 ('' if it can)."""
+    ref_duration = time_step * (n_steps - 1)
+    steps = resampled_length(demo.duration, time_step) - 1
+    if n_steps - 1 <= 2 * steps and steps <= 2 * (n_steps - 1):
+        return ""
+    return (
+        f"{name}: lasts {demo.duration:.6g} s but the reference lasts "
+        f"{ref_duration:.6g} s (the median duration); the ratio "
+        f"{demo.duration / ref_duration:.3g} is outside 1/2..2, which the slope "
+        "constraint of DTW (eq. 6) cannot align in time_mode 'common_step' "
+        "(time_mode 'resample' aligns any duration)"
+    )
+
+
+def select_alignable(
+    demos: Sequence[Demonstration], n_steps: int, strict: bool
+) -> tuple[list[int], list[str], float]:
+    """The demonstrations the common time step can align (``time_mode="common_step"``).
+
+    The median duration is recomputed after every drop, until every remaining one fits.
+
+    Returns
+    -------
+    kept : list of int
+        Indices of the alignable demonstrations.
+    dropped : list of str
+        One message per demonstration left out, naming it.
+    time_step : float
+        The common time step of the kept ones.
 
     Raises
     ------
     PlanningError
-        Naming the first demonstration whose duration is outside 1/2..2 of the
-        reference's (the median duration).
+        With ``strict``, at the first demonstration that cannot be aligned; otherwise when
+        fewer than two remain.
     """
-    ref_duration = time_step * (n_steps - 1)
-    for j, demo in enumerate(demos):
-        steps = resampled_length(demo.duration, time_step) - 1
-        if not (n_steps - 1 <= 2 * steps and steps <= 2 * (n_steps - 1)):
+    kept, dropped = list(range(len(demos))), []
+    while True:
+        time_step = float(np.median([demos[j].duration for j in kept])) / (n_steps - 1)
+        problems = {
+            j: duration_problem(demos[j], demo_name(demos[j], j), n_steps, time_step) for j in kept
+        }
+        bad = [j for j in kept if problems[j]]
+        if not bad:
+            return kept, dropped, time_step
+        if strict:
+            raise PlanningError(problems[bad[0]])
+        worst = max(bad, key=lambda j: abs(np.log(demos[j].duration / time_step / (n_steps - 1))))
+        kept.remove(worst)
+        dropped.append(problems[worst] + "; dropped")
+        if len(kept) < 2:
             raise PlanningError(
-                f"{demo_name(demo, j)}: lasts {demo.duration:.6g} s but the reference lasts "
-                f"{ref_duration:.6g} s (the median duration); the ratio "
-                f"{demo.duration / ref_duration:.3g} is outside 1/2..2, which the slope "
-                "constraint of DTW (eq. 6) cannot align"
+                "fewer than two demonstrations can be aligned: " + "; ".join(dropped)
             )
+
+
+def recentre(phases: np.ndarray) -> np.ndarray:
+    """Compose every phase map with the inverse of their mean, so their mean is the identity.
+
+    Parameters
+    ----------
+    phases : ndarray of shape (M, N)
+        Increasing phase maps tau_i^j / T^j from 0 to 1.
+
+    Returns
+    -------
+    recentred : ndarray of shape (M, N)
+        ``phi_j(mean^-1(s_i))`` at the uniform phases s_i = i / (N - 1); still increasing,
+        from 0 to 1, with mean s_i (up to the linear interpolation of the inverse).
+    """
+    mean = phases.mean(axis=0)
+    grid = np.linspace(0.0, 1.0, phases.shape[1])
+    return np.stack([np.interp(grid, mean, phi) for phi in phases])
 
 
 def _warp_round(
@@ -197,6 +289,22 @@ def _warp_round(
     return paths, taus, costs
 
 
+def _resample_all(
+    demos: Sequence[Demonstration], n_steps: int, time_mode: str, time_step: float
+) -> list[np.ndarray]:
+    """Each demonstration resampled for DTW: N samples, or at the common ``time_step``."""
+    out = []
+    for d in demos:
+        n = n_steps if time_mode == "resample" else resampled_length(d.duration, time_step)
+        out.append(read_states(d, np.linspace(0.0, d.duration, n)))
+    return out
+
+
+def _read_all(demos: Sequence[Demonstration], tau: np.ndarray) -> np.ndarray:
+    """Demonstration j read at its time map tau^j; shape (M, N, D)."""
+    return np.stack([read_states(d, tau_j) for d, tau_j in zip(demos, tau, strict=True)])
+
+
 def align(
     demos: Sequence[Demonstration],
     n_steps: int = 200,
@@ -205,6 +313,9 @@ def align(
     max_iter: int = 10,
     tol: float = 1.0,
     metric: str = "euclidean",
+    time_mode: str = "resample",
+    recentre_maps: bool = True,
+    strict: bool = False,
 ) -> Alignment:
     """Time-normalise demonstrations (Algorithm 1, steps 1-3).
 
@@ -222,10 +333,19 @@ def align(
     max_iter : int
         Maximum number of rounds of steps 2-3.
     tol : float
-        Convergence: stop when no time map moved by more than ``tol`` common time steps
-        since the previous round (0: when the alignment no longer changes at all).
+        Convergence: stop when no time map moved by more than ``tol`` reference steps
+        (``tol * T^j / (N - 1)`` seconds for demonstration j) since the previous round (0:
+        when the alignment no longer changes at all).
     metric : str
         Local cost of DTW (:data:`.dtw.METRICS`).
+    time_mode : {"resample", "common_step"}
+        How demonstrations are resampled before DTW (see the module docstring).
+    recentre_maps : bool
+        Keep the mean time map at the identity after every round (:func:`recentre`), and
+        damp a round that does not contract (see the module docstring).
+    strict : bool
+        In ``"common_step"`` mode, raise for a demonstration that cannot be aligned instead
+        of dropping it with a warning.
 
     Returns
     -------
@@ -234,8 +354,8 @@ def align(
     Raises
     ------
     PlanningError
-        For fewer than two demonstrations, mismatched dimensions, or a demonstration whose
-        duration is outside 1/2..2 of the reference's.
+        For fewer than two demonstrations, mismatched dimensions, fewer than two alignable
+        ones, or (``strict``) one that cannot be aligned.
     ValueError
         For a bad parameter value.
     """
@@ -244,25 +364,37 @@ def align(
     max_iter = check_number("max_iter", max_iter, low=1, integer=True)
     tol = check_number("tol", tol, low=0.0)
     warp_smoothing = check_number("warp_smoothing", warp_smoothing, low=0.0)
-    durations = np.array([demo.duration for demo in demos])
-    time_step = float(np.median(durations)) / (n_steps - 1)
-    check_durations(demos, n_steps, time_step)
-    resampled = [
-        read_states(d, np.linspace(0.0, d.duration, resampled_length(d.duration, time_step)))
-        for d in demos
-    ]
+    if time_mode not in TIME_MODES:
+        raise ValueError(f"time_mode: expected one of {', '.join(TIME_MODES)}, got {time_mode!r}")
+    if time_mode == "common_step":
+        kept, dropped, time_step = select_alignable(demos, n_steps, strict)
+    else:
+        kept, dropped = list(range(len(demos))), []
+        time_step = float(np.median([d.duration for d in demos])) / (n_steps - 1)
+    for line in dropped:
+        warnings.warn(line, stacklevel=2)
+    demos = [demos[j] for j in kept]
+    durations = np.array([d.duration for d in demos])
+    resampled = _resample_all(demos, n_steps, time_mode, time_step)
     noise = noise_from_bandwidth(smoother_bandwidth, len(demos))
     tau = np.stack([initial_time_map(d.duration, n_steps) for d in demos])  # eq. 3
-    normalised = np.stack([read_states(d, tau_j) for d, tau_j in zip(demos, tau, strict=True)])
-    n_dims, converged, n_iter = normalised.shape[2], False, 0
+    normalised = _read_all(demos, tau)
+    n_dims, converged, n_iter, shifts = normalised.shape[2], False, 0, []
+    step_j = durations[:, None] / (n_steps - 1)  # one reference step of each demo, seconds
     for n_iter in range(1, max_iter + 1):  # noqa: B007 - n_iter is reported
         reference = kalman_smoother(normalised, noise).means
         paths, new_tau, costs = _warp_round(
             demos, resampled, reference[:, :n_dims], warp_smoothing, metric
         )
-        converged = bool(np.max(np.abs(new_tau - tau)) <= tol * time_step)
+        if recentre_maps:
+            new_tau = recentre(new_tau / durations[:, None]) * durations[:, None]
+            shift = float(np.max(np.abs(new_tau - tau) / step_j))
+            if shifts and shift >= _CONTRACTION * shifts[-1]:  # a limit cycle: damp it
+                new_tau = 0.5 * (tau + new_tau)
+        shifts.append(float(np.max(np.abs(new_tau - tau) / step_j)))
+        converged = shifts[-1] <= tol
         tau = new_tau
-        normalised = np.stack([read_states(d, tau_j) for d, tau_j in zip(demos, tau, strict=True)])
+        normalised = _read_all(demos, tau)
         if converged:
             break
     reference[:, n_dims:] /= time_step  # velocity per step -> per second
@@ -275,4 +407,7 @@ def align(
         time_step=time_step,
         n_iter=n_iter,
         converged=converged,
+        kept=np.array(kept, dtype=np.int64),
+        dropped=dropped,
+        shifts=shifts,
     )

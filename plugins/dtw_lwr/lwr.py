@@ -92,8 +92,68 @@ def box_kernel(initial_conditions: np.ndarray, query: np.ndarray, d: float) -> n
     return h
 
 
+def kernel_precision(sigma: np.ndarray, reg: float) -> np.ndarray:
+    """(Sigma_ini + reg * trace / K * I)^-1: a plain inverse of the small K x K matrix when
+    ``reg > 0`` (positive definite), the pseudo-inverse when ``reg = 0``; zero for a zero
+    ``sigma``. Same value as :func:`runtime.planning.regularised_inverse`, without its SVD.
+
+    Parameters
+    ----------
+    sigma : ndarray of shape (K, K)
+    reg : float
+
+    Returns
+    -------
+    precision : ndarray of shape (K, K)
+    """
+    k = sigma.shape[0]
+    scale = float(np.trace(sigma)) / k
+    if scale <= 0.0:
+        return np.zeros_like(sigma)
+    if reg <= 0.0:
+        return regularised_inverse(sigma, 0.0)
+    a = sigma.copy()
+    a.flat[:: k + 1] += reg * scale
+    return np.linalg.inv(a)
+
+
+def kernel_terms(
+    initial_conditions: np.ndarray, h: np.ndarray, reg: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What eq. 11 needs of a kernel, independent of the query.
+
+    Parameters
+    ----------
+    initial_conditions : ndarray of shape (M, K)
+    h : ndarray of shape (M,)
+        Kernel of eq. 7 (not all zero).
+    reg : float
+        Relative regularisation of Sigma_ini (>= 0).
+
+    Returns
+    -------
+    weights : ndarray of shape (M,)
+        h / n.
+    mu : ndarray of shape (K,)
+        mu_ini (eq. 8).
+    centred : ndarray of shape (M, K)
+        xi_ini^j - mu_ini.
+    precision : ndarray of shape (K, K)
+        The regularised inverse of Sigma_ini (eq. 9, :func:`kernel_precision`).
+    """
+    weights = h / h.sum()
+    mu = weights @ initial_conditions  # eq. 8
+    centred = initial_conditions - mu
+    sigma = (centred * weights[:, None]).T @ centred  # eq. 9
+    return weights, mu, centred, kernel_precision(sigma, reg)
+
+
 def lwr_weights(
-    initial_conditions: np.ndarray, h: np.ndarray, query: np.ndarray, reg: float
+    initial_conditions: np.ndarray,
+    h: np.ndarray,
+    query: np.ndarray,
+    reg: float,
+    sign: float = 1.0,
 ) -> np.ndarray:
     """Weights w_j with ``plan = sum_j w_j Y_j`` equal to eq. 11 at every step.
 
@@ -105,17 +165,16 @@ def lwr_weights(
     query : ndarray of shape (K,)
     reg : float
         Relative regularisation of Sigma_ini (>= 0).
+    sign : float
+        +1 for Gaussian conditioning (default), -1 for eq. 11 as printed.
 
     Returns
     -------
     w : ndarray of shape (M,)
         Sums to 1; zero outside the kernel.
     """
-    weights = h / h.sum()
-    mu = weights @ initial_conditions  # eq. 8
-    centred = initial_conditions - mu
-    sigma = (centred * weights[:, None]).T @ centred  # eq. 9
-    return weights * (1.0 + centred @ (regularised_inverse(sigma, reg) @ (query - mu)))
+    weights, mu, centred, precision = kernel_terms(initial_conditions, h, reg)
+    return weights * (1.0 + sign * (centred @ (precision @ (query - mu))))
 
 
 def lwr_statistics(

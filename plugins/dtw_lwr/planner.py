@@ -16,35 +16,25 @@ from runtime.planning import (
     validate_demonstrations,
 )
 
-from .alignment import align
+from .alignment import TIME_MODES, align
 from .dtw import METRICS
 from .kalman import kalman_smoother, noise_from_bandwidth
-from .lwr import box_kernel, lwr_weights
+from .lwr import box_kernel, kernel_terms, lwr_weights
+from .tuning import REG_GRID, cross_validate, diameter_radius, radius_grid
 
-_D_MARGIN = 1.0e-9  # relative margin on the auto radius, against rounding at the far end
+SIGNS = {"plus": 1.0, "minus": -1.0}
+"""Sign of the covariance term of eq. 11: Gaussian conditioning, or as printed."""
 
 
-def auto_radius(initial_conditions: np.ndarray) -> float:
-    """The default kernel radius d: the largest distance between two training conditions.
-
-    With it, a query anywhere inside the convex hull of the training initial conditions
-    has every demonstration in its kernel (LWR is then a weighted linear regression over
-    all of them), in whatever units the initial conditions come; queries outside the cloud
-    gradually lose the far demonstrations, as the paper's local kernel intends. When all
-    initial conditions coincide the radius is unbounded (the largest float, so that it
-    still saves as JSON): every plan is then the mean.
-
-    Parameters
-    ----------
-    initial_conditions : ndarray of shape (M, K)
-
-    Returns
-    -------
-    d : float
-    """
-    diff = initial_conditions[:, None, :] - initial_conditions[None, :, :]
-    diameter = float(np.sqrt(np.max(np.sum(diff * diff, axis=2))))
-    return diameter * (1.0 + _D_MARGIN) if diameter > 0 else float(np.finfo(np.float64).max)
+def check_choice(name: str, value: Any, words: Sequence[str], low_open: bool) -> Any:
+    """A parameter that is one of ``words`` or a number (> 0 or >= 0)."""
+    if isinstance(value, str):
+        if value not in words:
+            raise ValueError(
+                f"parameter {name}: expected a number or one of {', '.join(words)}, got {value!r}"
+            )
+        return value
+    return check_number(name, value, low=0.0, low_open=low_open)
 
 
 def smooth_demonstrations(normalised: np.ndarray, bandwidth: float) -> np.ndarray:
@@ -84,29 +74,33 @@ def smooth_demonstrations(normalised: np.ndarray, bandwidth: float) -> np.ndarra
 class DTWLWRPlanner(Planner):
     """Osa et al.: Kalman/DTW time normalisation, then LWR conditioned on the initial condition.
 
-    Learning (Algorithm 1, steps 1-4): the demonstrations are resampled to a common time
-    step, aligned to a Kalman-smoothed reference by DTW with the step pattern of eq. 6
-    (iterated), read at the warped times, and stored with their initial conditions.
-    Planning (step 5): the box kernel of eq. 7 selects the demonstrations within ``d`` of
-    the query, and the conditional expectation of eq. 11 (Gaussian conditioning, with the
-    sign of the printed equation corrected) gives every step; it collapses to one weighted
-    sum of the time-normalised demonstrations.
+    Learning (Algorithm 1, steps 1-4): each demonstration is resampled (``time_mode``),
+    aligned to a Kalman-smoothed reference by DTW with the step pattern of eq. 6 (iterated,
+    the mean time map kept at the identity), read at the warped times, smoothed, and stored
+    with its initial condition; the kernel radius ``d`` and the regularisation ``reg`` are
+    chosen by leave-one-out cross-validation over the training demonstrations
+    (:mod:`.tuning`) unless fixed. Planning (step 5): the box kernel of eq. 7 selects the
+    demonstrations within ``d`` of the query, and the conditional expectation of eq. 11
+    (Gaussian conditioning, with the sign of the printed equation corrected) gives every
+    step; it collapses to one weighted sum of the time-normalised demonstrations, and what
+    does not depend on the query (the inverse of Sigma_ini for the all-in kernel) is
+    computed once at ``fit``.
 
     Parameters
     ----------
     n_steps : int, default 200
         Number N of reference steps, and of steps of every plan (>= 3).
-    d : float or None, default None
-        Kernel radius of eq. 7 in the units of the initial condition (> 0). ``None``: the
-        largest distance between two training initial conditions (:func:`auto_radius`),
-        stored as ``d_``.
+    d : float, "cv" or "diameter", default "cv"
+        Kernel radius of eq. 7 in the units of the initial condition (> 0). ``"cv"``: chosen
+        by leave-one-out among :func:`.tuning.radius_grid` (from close to nearest-neighbour
+        up to the diameter); ``"diameter"``: the largest distance between two training
+        initial conditions (every query inside their hull uses every demonstration).
+        Stored as ``d_``.
     max_iter : int, default 10
         Maximum rounds of reference smoothing and DTW (Algorithm 1, steps 2-3; >= 1).
     tol : float, default 1.0
-        The rounds stop when no time map moved by more than ``tol`` common time steps
-        since the previous round (0: only when the alignment no longer changes at all;
-        on real data the discrete paths keep jittering by 0.5-3 steps from round to
-        round, so 0 usually runs all ``max_iter`` rounds).
+        The rounds stop when no time map moved by more than ``tol`` reference steps since
+        the previous round (0: only when the alignment no longer changes at all).
     smoother_bandwidth : float, default 2.0
         Bandwidth of the Kalman smoother of the reference, in reference steps (> 0): with
         R = I, Q = (1 / M) / bandwidth**4 and P = Q / 3 (see ``kalman.noise_from_bandwidth``).
@@ -115,29 +109,47 @@ class DTWLWRPlanner(Planner):
         time map tau^j (>= 0; 0 keeps the piecewise-linear map of the warping path). Eq. 6
         adds one local cost per reached cell, so its optimal paths favour the long steps
         and zigzag between (2, 1) and (1, 2); read raw, that wobble multiplies the jerk of
-        the time-normalised demonstrations tens of times, 3 steps brings it back to about
-        the demonstrations' own (letters2d: 1.1x).
-    reg : float, default 1e-3
-        Regularisation of Sigma_ini relative to its trace (>= 0):
-        Sigma_ini + reg * trace / K * I; 0 uses the pseudo-inverse.
+        the time-normalised demonstrations tens of times.
+    reg : float or "cv", default "cv"
+        Regularisation of Sigma_ini relative to its trace (>= 0): Sigma_ini + reg * trace /
+        K * I; 0 uses the pseudo-inverse. ``"cv"``: chosen by leave-one-out among
+        :data:`.tuning.REG_GRID`, whose largest value makes eq. 11 the kernel-weighted mean.
+        Stored as ``reg_``.
     metric : str, default "euclidean"
         Local cost of DTW: "euclidean", "sqeuclidean" or "cityblock".
     demo_bandwidth : float, default 2.0
         Bandwidth, in reference steps, of the Kalman smoother (the model of eqs. 2 and 4
         with M = 1) applied to each time-normalised demonstration before LWR (>= 0; 0 uses
-        them as read, the literal Algorithm 1). The plan is a weighted sum of these, and
-        the weights of eq. 11 turn negative when the query lies near the edge of the
-        training cloud (their absolute sum reaches 2-4 with 8 demonstrations in 3-D): that
-        amplifies the demonstrations' tremor and the residual warping wobble, so the plan's
-        jerk would exceed the demonstrations'. Smoothing here costs nothing at plan time
-        and keeps the paper's "planned trajectories do not have the same small deviations".
+        them as read, the literal Algorithm 1). The weights of eq. 11 can be negative, which
+        amplifies the demonstrations' tremor; smoothing here costs nothing at plan time.
+    time_mode : {"resample", "common_step"}, default "resample"
+        ``"resample"``: every demonstration resampled to N samples over its own duration
+        before DTW (any duration ratio aligns; eq. 6 bounds the local speed ratio).
+        ``"common_step"``: resampled at one common time step (durations within 1/2..2 of
+        the median only; the others are dropped with a warning, or raise with ``strict``).
+    recentre : bool, default True
+        Keep the mean time map at the identity after every round of steps 2-3 (no drift
+        of the reference's time axis; the rounds converge). False: the printed Algorithm 1.
+    strict : bool, default False
+        Raise :class:`PlanningError` for a demonstration that cannot be aligned instead of
+        dropping it with a warning naming it.
+    sign : {"plus", "minus"}, default "plus"
+        Sign of the covariance term of eq. 11: "plus" is Gaussian conditioning, "minus" the
+        printed equation (which moves the plan away from the demonstrations that resemble
+        the query).
+    blend : bool, default True
+        Shrink the covariance term of eq. 11 per aligned step by ``c_i`` in [0, 1], fitted
+        by leave-one-out over the training demonstrations (:mod:`.tuning`): the plan is
+        ``mean_i + c_i (eq11_i - mean_i)``, so the initial condition weighs where it predicts
+        the motion (the start) and not where it only adds noise. False: eq. 11 at every step.
 
     Attributes
     ----------
     reference_ : ndarray of shape (N, 2 D)
         Reference trajectory z: positions, then velocities (units per second).
     paths_ : list of ndarray of shape (L_j, 2)
-        DTW warping path of each demonstration against the reference.
+        DTW warping path of each demonstration against the reference (last round, before
+        the time map is smoothed and re-centred).
     tau_ : ndarray of shape (M, N)
         Time maps tau_i^j, seconds from the start of demonstration j.
     normalised_ : ndarray of shape (M, N, D)
@@ -151,13 +163,30 @@ class DTWLWRPlanner(Planner):
     dtw_costs_ : ndarray of shape (M,)
         DTW total cost (eq. 5) of each demonstration against the reference.
     time_step_ : float
-        Common time step of the alignment, seconds.
+        Reference duration (median T^j) / (N - 1), seconds.
     d_ : float
         Kernel radius in use.
+    reg_ : float
+        Regularisation in use.
+    cv_d_grid_, cv_reg_grid_ : ndarray of shape (A,) and (B,)
+        The grids of the cross-validation (one value for a fixed parameter; both empty
+        when neither is tuned).
+    cv_errors_ : ndarray of shape (A, B)
+        Mean leave-one-out error (aligned time, units of the states) of every pair.
+    blend_ : ndarray of shape (N,)
+        Per-step shrinkage c_i of the covariance term (ones without ``blend``).
     n_iter_ : int
         Rounds of steps 2-3 performed.
     converged_ : bool
         Whether the alignment stopped changing within ``max_iter`` rounds.
+    shifts_ : list of float
+        Largest change of a time map in each round, in reference steps.
+    kept_ : ndarray of shape (M,)
+        Indices, in the demonstrations given to ``fit``, of those learned from.
+    dropped_ : list of str
+        One line per demonstration left out (name and reason).
+    mu_ini_, centred_, precision_ : ndarray of shape (K,), (M, K), (K, K)
+        Eqs. 8-9 for the kernel holding every demonstration (computed once at ``fit``).
     """
 
     name = "dtw_lwr"
@@ -165,39 +194,52 @@ class DTWLWRPlanner(Planner):
     def __init__(
         self,
         n_steps: int = 200,
-        d: float | None = None,
+        d: float | str = "cv",
         max_iter: int = 10,
         tol: float = 1.0,
         smoother_bandwidth: float = 2.0,
         warp_smoothing: float = 3.0,
-        reg: float = 1.0e-3,
+        reg: float | str = "cv",
         metric: str = "euclidean",
         demo_bandwidth: float = 2.0,
+        time_mode: str = "resample",
+        recentre: bool = True,
+        strict: bool = False,
+        sign: str = "plus",
+        blend: bool = True,
     ) -> None:
         self.n_steps = check_number("n_steps", n_steps, low=3, integer=True)
-        self.d = check_number("d", d, low=0.0, low_open=True, allow_none=True)
+        self.d = check_choice("d", d, ("cv", "diameter"), low_open=True)
         self.max_iter = check_number("max_iter", max_iter, low=1, integer=True)
         self.tol = check_number("tol", tol, low=0.0)
         self.smoother_bandwidth = check_number(
             "smoother_bandwidth", smoother_bandwidth, low=0.0, low_open=True
         )
         self.warp_smoothing = check_number("warp_smoothing", warp_smoothing, low=0.0)
-        self.reg = check_number("reg", reg, low=0.0)
-        if metric not in METRICS:
-            raise ValueError(
-                f"parameter metric: expected one of {', '.join(METRICS)}, got {metric!r}"
-            )
-        self.metric = metric
+        self.reg = check_choice("reg", reg, ("cv",), low_open=False)
+        for pname, value, allowed in (
+            ("metric", metric, METRICS),
+            ("time_mode", time_mode, TIME_MODES),
+            ("sign", sign, tuple(SIGNS)),
+        ):
+            if value not in allowed:
+                raise ValueError(
+                    f"parameter {pname}: expected one of {', '.join(allowed)}, got {value!r}"
+                )
+        self.metric, self.time_mode, self.sign = metric, time_mode, sign
         self.demo_bandwidth = check_number("demo_bandwidth", demo_bandwidth, low=0.0)
+        for pname, value in (("recentre", recentre), ("strict", strict), ("blend", blend)):
+            if not isinstance(value, bool):
+                raise ValueError(f"parameter {pname}: expected true or false, got {value!r}")
+        self.recentre, self.strict, self.blend = recentre, strict, blend
 
     def fit(self, demos: Sequence[Demonstration]) -> Self:
-        """Time-normalise the demonstrations and store them with their initial conditions.
+        """Time-normalise the demonstrations, tune the kernel, store what planning needs.
 
         Parameters
         ----------
         demos : list of Demonstration
-            At least two, all of the same state dimension D and initial-condition length K,
-            with durations within 1/2..2 of their median.
+            At least two, all of the same state dimension D and initial-condition length K.
 
         Returns
         -------
@@ -206,8 +248,8 @@ class DTWLWRPlanner(Planner):
         Raises
         ------
         PlanningError
-            For fewer than two demonstrations, mismatched dimensions, or a duration that
-            the slope constraint of eq. 6 cannot align (naming the demonstration).
+            For fewer than two demonstrations, mismatched dimensions, fewer than two that
+            can be aligned, or (``strict``) one that cannot be aligned (naming it).
         """
         validate_demonstrations(demos, min_demos=2)
         result = align(
@@ -218,21 +260,70 @@ class DTWLWRPlanner(Planner):
             max_iter=self.max_iter,
             tol=self.tol,
             metric=self.metric,
+            time_mode=self.time_mode,
+            recentre_maps=self.recentre,
+            strict=self.strict,
         )
-        initial_conditions = np.stack([demo.initial_condition for demo in demos])
+        kept = [demos[j] for j in result.kept]
+        ics = np.stack([demo.initial_condition for demo in kept])
         self.reference_ = result.reference
         self.paths_ = result.paths
         self.tau_ = result.tau
         self.normalised_ = result.normalised
         self.lwr_states_ = smooth_demonstrations(result.normalised, self.demo_bandwidth)
-        self.initial_conditions_ = initial_conditions
-        self.durations_ = np.array([demo.duration for demo in demos])
+        self.initial_conditions_ = ics
+        self.durations_ = np.array([demo.duration for demo in kept])
         self.dtw_costs_ = result.costs
         self.time_step_ = result.time_step
-        self.d_ = self.d if self.d is not None else auto_radius(initial_conditions)
         self.n_iter_ = result.n_iter
         self.converged_ = result.converged
+        self.shifts_ = result.shifts
+        self.kept_ = result.kept
+        self.dropped_ = result.dropped
+        self._tune(ics)
+        _, self.mu_ini_, self.centred_, self.precision_ = kernel_terms(
+            ics, np.ones(ics.shape[0]), self.reg_
+        )
         return self
+
+    def _tune(self, ics: np.ndarray) -> None:
+        """Set ``d_``, ``reg_``, ``blend_`` and the cross-validation curve (fixed values are
+        kept; with ``blend`` the shrinkage is fitted even for fixed d and reg)."""
+        if self.d == "cv":
+            d_grid = radius_grid(ics)
+        elif self.d == "diameter":
+            d_grid = np.array([diameter_radius(ics)])
+        else:
+            d_grid = np.array([float(self.d)])
+        reg_grid = np.array(REG_GRID if self.reg == "cv" else [float(self.reg)])
+        fixed = self.d != "cv" and self.reg != "cv" and not self.blend
+        if fixed or ics.shape[0] < 3:
+            self.d_, self.reg_ = float(d_grid[0]), float(reg_grid[0])
+            self.cv_d_grid_, self.cv_reg_grid_ = np.zeros(0), np.zeros(0)
+            self.cv_errors_ = np.zeros((0, 0))
+            self.blend_ = np.ones(self.lwr_states_.shape[1])
+            return
+        sign = SIGNS[self.sign]
+        cv = cross_validate(ics, self.lwr_states_, d_grid, reg_grid, sign, self.blend)
+        self.d_, self.reg_, self.blend_ = cv.d, cv.reg, cv.blend
+        self.cv_d_grid_, self.cv_reg_grid_, self.cv_errors_ = cv.d_grid, cv.reg_grid, cv.errors
+
+    def fit_report(self) -> dict[str, Any]:
+        """The chosen d and reg, the cross-validation curve (-1 where a fold had an empty
+        kernel), the shrinkage at the first and last step, the alignment's rounds and what
+        was dropped (JSON-ready)."""
+        self.check_fitted()
+        return {
+            "d": float(self.d_),
+            "reg": float(self.reg_),
+            "cv_d_grid": self.cv_d_grid_.tolist(),
+            "cv_reg_grid": self.cv_reg_grid_.tolist(),
+            "cv_errors": np.where(np.isfinite(self.cv_errors_), self.cv_errors_, -1.0).tolist(),
+            "blend_start_end": [float(self.blend_[0]), float(self.blend_[-1])],
+            "n_iter": int(self.n_iter_),
+            "converged": bool(self.converged_),
+            "dropped": list(self.dropped_),
+        }
 
     def plan(self, initial_condition: Any) -> Trajectory:
         """Plan from ``initial_condition`` by eq. 11 at every step (no side effects).
@@ -248,7 +339,9 @@ class DTWLWRPlanner(Planner):
             ``times`` of shape (N,) in seconds, from 0 to the mean duration of the
             demonstrations in the kernel; ``states`` of shape (N, D). ``diagnostics``:
             ``plan_ms``, ``weights`` (M,) (w_j, plan = sum_j w_j xi_s^j), ``kernel`` (M,)
-            (h_j of eq. 7), ``n_in_kernel``, ``d`` and ``duration``.
+            (h_j of eq. 7), ``n_in_kernel``, ``d``, ``reg`` and ``duration``. With the
+            per-step shrinkage c = ``blend_``, step i of the plan is
+            ``sum_j (h_j / n + c_i (w_j - h_j / n)) xi_s^j(tau_i^j)``.
 
         Raises
         ------
@@ -260,22 +353,86 @@ class DTWLWRPlanner(Planner):
         """
         start = time.perf_counter()
         self.check_fitted()
-        ics = np.asarray(self.initial_conditions_)
+        ics = self.initial_conditions_
         query = self.check_query(initial_condition, ics.shape[1])
-        h = box_kernel(ics, query, float(self.d_))
-        w = lwr_weights(ics, h, query, self.reg)
-        lwr_states = np.asarray(self.lwr_states_)
-        m, n_steps, n_dims = lwr_states.shape
-        states = (w @ lwr_states.reshape(m, n_steps * n_dims)).reshape(n_steps, n_dims)
+        d, sign = float(self.d_), SIGNS[self.sign]
+        diff = ics - query
+        inside = np.einsum("jk,jk->j", diff, diff) <= d * d
+        m = inside.shape[0]
+        pair = np.empty((2, m))  # the kernel-weighted mean, and eq. 11 minus it
+        if inside.all():
+            h = np.ones(m)
+            pair[0] = 1.0 / m
+            pair[1] = sign * (self.centred_ @ (self.precision_ @ (query - self.mu_ini_))) / m
+        else:
+            h = box_kernel(ics, query, d)
+            pair[0] = h / h.sum()
+            pair[1] = lwr_weights(ics, h, query, float(self.reg_), sign) - pair[0]
+        w = pair[0] + pair[1]
+        lwr_states = self.lwr_states_
+        n_steps, n_dims = lwr_states.shape[1], lwr_states.shape[2]
+        mean, term = pair @ lwr_states.reshape(m, n_steps * n_dims)
+        states = mean.reshape(n_steps, n_dims) + self.blend_[:, None] * term.reshape(
+            n_steps, n_dims
+        )
         n_in = int(h.sum())
-        duration = float(h @ np.asarray(self.durations_)) / n_in
+        duration = float(h @ self.durations_) / n_in
         diagnostics = {
             "weights": w,
             "kernel": h,
             "n_in_kernel": n_in,
-            "d": float(self.d_),
+            "d": d,
+            "reg": float(self.reg_),
             "duration": duration,
         }
         times = np.linspace(0.0, duration, n_steps)
         diagnostics["plan_ms"] = (time.perf_counter() - start) * 1e3
         return Trajectory(times=times, states=states, diagnostics=diagnostics)
+
+
+class LiteralDTWLWRPlanner(DTWLWRPlanner):
+    """The printed Algorithm 1 and eqs. 7-11, every deviation of ``dtw_lwr`` switched off
+    but the sign of eq. 11 (``sign="minus"`` gives the printed one).
+
+    Registered as ``dtw_lwr_literal`` so that ``lfd eval`` reports it beside the default:
+    common time step (``time_mode="common_step"``), no re-centring, no smoothing of the
+    time maps or of the demonstrations, the fixed radius ``d="diameter"``, no
+    regularisation (``reg=0``: the pseudo-inverse) and no per-step shrinkage. The parameters
+    are those of :class:`DTWLWRPlanner`, with these defaults.
+    """
+
+    name = "dtw_lwr_literal"
+
+    def __init__(
+        self,
+        n_steps: int = 200,
+        d: float | str = "diameter",
+        max_iter: int = 10,
+        tol: float = 1.0,
+        smoother_bandwidth: float = 2.0,
+        warp_smoothing: float = 0.0,
+        reg: float | str = 0.0,
+        metric: str = "euclidean",
+        demo_bandwidth: float = 0.0,
+        time_mode: str = "common_step",
+        recentre: bool = False,
+        strict: bool = False,
+        sign: str = "plus",
+        blend: bool = False,
+    ) -> None:
+        super().__init__(
+            n_steps=n_steps,
+            d=d,
+            max_iter=max_iter,
+            tol=tol,
+            smoother_bandwidth=smoother_bandwidth,
+            warp_smoothing=warp_smoothing,
+            reg=reg,
+            metric=metric,
+            demo_bandwidth=demo_bandwidth,
+            time_mode=time_mode,
+            recentre=recentre,
+            strict=strict,
+            sign=sign,
+            blend=blend,
+        )

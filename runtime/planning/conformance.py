@@ -11,6 +11,10 @@ first one, so a test can show every problem at once::
 
     assert check_planner("promp") == []
 
+A planner that declares ``uses_initial_condition = False`` (a baseline such as the mean) is
+checked instead to plan the same from every query, within the tolerance of the
+time-normalised mean of the demonstrations.
+
 The reproduction check uses :func:`make_linear_demos`: trajectories that depend linearly on
 the initial condition, with the same shape in normalised time (varied durations and sample
 rates, offsets orthogonal to the motion), so every sensible planner, including one that
@@ -414,10 +418,31 @@ def _check_reproduction(
     factory: Callable[[], Planner], linear: Sequence[Demonstration], rtol: float
 ) -> list[str]:
     planner = factory().fit(linear)
+    if not type(planner).uses_initial_condition:
+        return _check_central(planner, linear, rtol)
     ratio = reproduction_error(planner, linear)
     if ratio > rtol:
         return [
             f"a training demonstration planned from its own initial condition is off by "
             f"{ratio:.3g} of the demos' RMS spread (tolerance {rtol:g})"
+        ]
+    return []
+
+
+def _check_central(planner: Planner, demos: Sequence[Demonstration], rtol: float) -> list[str]:
+    """A planner ignoring the query: the same plan from every query, near the demos' mean."""
+    plans = [planner.plan(d.initial_condition) for d in demos[:3]]
+    if not all(_same_plan(plans[0], p) for p in plans[1:]):
+        return ["declares uses_initial_condition = False but plans differ between queries"]
+    traj = plans[0]
+    phase = (traj.times - traj.times[0]) / (traj.times[-1] - traj.times[0])
+    at = np.stack([_at_phase(d, phase) for d in demos])
+    mean = at.mean(axis=0)
+    spread = float(np.sqrt(np.mean(np.sum((at - mean) ** 2, axis=2))))
+    ratio = float(np.sqrt(np.mean(np.sum((traj.states - mean) ** 2, axis=1)))) / spread
+    if ratio > rtol:
+        return [
+            f"declares uses_initial_condition = False, but its plan is off the demos' mean by "
+            f"{ratio:.3g} of their RMS spread (tolerance {rtol:g})"
         ]
     return []

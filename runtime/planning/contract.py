@@ -254,6 +254,9 @@ class Planner:
     """
 
     name: ClassVar[str] = ""
+    #: False for a baseline that ignores the initial condition by design (e.g. the mean):
+    #: the conformance check then asks for the demonstrations' mean instead of reproduction.
+    uses_initial_condition: ClassVar[bool] = True
     model_metadata: dict[str, Any]  # set by :meth:`load`: the ``metadata`` given to save
 
     # -- parameters ---------------------------------------------------------------------
@@ -283,6 +286,14 @@ class Planner:
     def plan(self, initial_condition: np.ndarray) -> Trajectory:  # pragma: no cover
         """Plan a trajectory from ``initial_condition`` of shape (K,)."""
         raise NotImplementedError
+
+    def fit_report(self) -> dict[str, Any]:
+        """What ``fit`` chose or found, JSON-ready, for evaluation reports (default: nothing).
+
+        A planner that tunes itself returns its chosen values here (e.g. ``dtw_lwr``: the
+        kernel radius, the regularisation and the cross-validation curve).
+        """
+        return {}
 
     def learned_state(self) -> dict[str, Any]:
         """The learned attributes (trailing underscore), as set by :meth:`fit`."""

@@ -24,7 +24,8 @@ ProgressFn = Callable[[str], None]
 
 @dataclass
 class Trial:
-    """One held-out trial: the index held out, the metrics and the success details."""
+    """One held-out trial: the index held out, the metrics, the success details and what the
+    planner's ``fit`` chose (:meth:`runtime.planning.Planner.fit_report`)."""
 
     held_out: int
     mean_error: float
@@ -35,6 +36,7 @@ class Trial:
     success: bool | None = None
     details: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
+    fit: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -100,6 +102,7 @@ def evaluate_trial(
         return trial, None
     n = traj.states.shape[0]
     demo = time_normalise(held_out.t, held_out.states, n)
+    fit = planner.fit_report()
     trial = Trial(
         held_out=index,
         mean_error=mean_error(traj.states, demo),
@@ -107,6 +110,7 @@ def evaluate_trial(
         jerk_planned=jerk_norm(traj.states),
         jerk_demonstrated=jerk_norm(demo),
         plan_ms=plan_ms,
+        fit=fit,
     )
     if success_fn is not None:
         details = success_fn(traj, held_out)

@@ -21,11 +21,15 @@ def test_bench_runs_tiny_and_writes_json(tmp_path: Path) -> None:
         timeout=120,
     )
     assert proc.returncode == 0, proc.stderr
-    assert "median ms" in proc.stdout and "fit:" in proc.stdout
+    assert "median ms" in proc.stdout and "fit:" in proc.stdout and "ratio" in proc.stdout
     report = json.loads(out.read_text())
     (plan,) = report["plan"]
     assert (plan["n_steps"], plan["n_dims"], plan["n_demos"], plan["calls"]) == (20, 3, 3, 5)
     assert 0 < plan["median_ms"] <= plan["p99_ms"] <= plan["max_ms"]
+    assert plan["weighted_sum_median_ms"] > 0
+    ratio = plan["median_ms"] / plan["weighted_sum_median_ms"]
+    assert abs(plan["ratio_to_weighted_sum"] - ratio) < 1e-9
+    assert report["machine_info"]["cpus"] >= 1
     fit = report["fit"]
     assert (fit["n_demos"], fit["n_samples"], fit["n_steps"]) == (3, 40, 20)
     assert fit["median_s"] > 0 and fit["n_iter"] >= 1

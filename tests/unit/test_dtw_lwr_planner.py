@@ -62,9 +62,13 @@ def demos() -> list[Demonstration]:
     return touch_demos()
 
 
+#: Eq. 11 at every step over every demonstration (no tuning, no per-step shrinkage).
+EQ11 = {"d": "diameter", "reg": 1e-3, "blend": False}
+
+
 @pytest.fixture(scope="module")
 def fitted(demos: list[Demonstration]) -> DTWLWRPlanner:
-    return DTWLWRPlanner(n_steps=120).fit(demos)
+    return DTWLWRPlanner(n_steps=120, **EQ11).fit(demos)
 
 
 # -- parameters -----------------------------------------------------------------------------
@@ -73,14 +77,19 @@ def test_registered_with_its_defaults() -> None:
     assert isinstance(planner, DTWLWRPlanner)
     assert planner.get_params() == {
         "n_steps": 200,
-        "d": None,
+        "d": "cv",
         "max_iter": 10,
         "tol": 1.0,
         "smoother_bandwidth": 2.0,
         "warp_smoothing": 3.0,
-        "reg": 1e-3,
+        "reg": "cv",
         "metric": "euclidean",
         "demo_bandwidth": 2.0,
+        "time_mode": "resample",
+        "recentre": True,
+        "strict": False,
+        "sign": "plus",
+        "blend": True,
     }
 
 
@@ -92,6 +101,12 @@ def test_registered_with_its_defaults() -> None:
         ({"d": 0.0}, "parameter d"),
         ({"d": -1.0}, "parameter d"),
         ({"d": float("nan")}, "parameter d"),
+        ({"d": "auto"}, "parameter d"),
+        ({"reg": "diameter"}, "parameter reg"),
+        ({"time_mode": "uniform"}, "time_mode"),
+        ({"sign": "-"}, "sign"),
+        ({"recentre": 1}, "recentre"),
+        ({"blend": "yes"}, "blend"),
         ({"max_iter": 0}, "max_iter"),
         ({"tol": -1.0}, "tol"),
         ({"smoother_bandwidth": 0.0}, "smoother_bandwidth"),
@@ -111,12 +126,14 @@ def test_fit_returns_self_and_sets_the_learned_state(demos: list[Demonstration])
     planner = DTWLWRPlanner(n_steps=120)
     assert planner.fit(demos) is planner
     m, n, d = len(demos), 120, 3
+    np.testing.assert_array_equal(planner.kept_, np.arange(m))
+    assert planner.dropped_ == []
     assert planner.reference_.shape == (n, 2 * d)
     assert len(planner.paths_) == m
-    for path, demo in zip(planner.paths_, demos, strict=True):
+    for path in planner.paths_:
         assert tuple(path[0]) == (0, 0) and path[-1, 0] == n - 1
         assert {tuple(s) for s in np.diff(path, axis=0).tolist()} <= {(1, 1), (2, 1), (1, 2)}
-        assert path[-1, 1] == round(demo.duration / planner.time_step_)
+        assert path[-1, 1] == n - 1  # resampled to N samples over its own duration
     assert planner.tau_.shape == (m, n)
     np.testing.assert_allclose(planner.tau_[:, 0], 0.0, atol=1e-12)
     np.testing.assert_allclose(planner.tau_[:, -1], [x.duration for x in demos], rtol=1e-12)
@@ -130,9 +147,15 @@ def test_fit_returns_self_and_sets_the_learned_state(demos: list[Demonstration])
     assert planner.time_step_ == pytest.approx(np.median(planner.durations_) / (n - 1))
     assert 1 <= planner.n_iter_ <= planner.max_iter
     assert isinstance(planner.converged_, bool)
+    assert planner.d_ in planner.cv_d_grid_ and planner.reg_ in planner.cv_reg_grid_
+    assert planner.cv_errors_.shape == (len(planner.cv_d_grid_), len(planner.cv_reg_grid_))
+    assert planner.blend_.shape == (n,)
+    assert (planner.blend_ >= 0).all() and (planner.blend_ <= 1).all()
     ics = planner.initial_conditions_
     diameter = max(np.linalg.norm(a - b) for a in ics for b in ics)
-    assert planner.d_ == pytest.approx(diameter)
+    fixed = DTWLWRPlanner(n_steps=120, d="diameter").fit(demos)
+    assert fixed.d_ == pytest.approx(diameter)
+    assert list(fixed.cv_d_grid_) == [fixed.d_]  # only reg (and the shrinkage) tuned
 
 
 def test_alignment_undoes_the_time_warps() -> None:
@@ -190,7 +213,7 @@ def test_leave_one_out_generalises_to_a_new_initial_condition() -> None:
     demos = touch_demos(n_demos=9, seed=5)
     errors, baseline = [], []
     for k in range(len(demos)):
-        planner = DTWLWRPlanner(n_steps=150).fit(demos[:k] + demos[k + 1 :])
+        planner = DTWLWRPlanner(n_steps=150, **EQ11).fit(demos[:k] + demos[k + 1 :])
         traj = planner.plan(demos[k].initial_condition)
         errors.append(curve_distance(traj.states, demos[k].states))
         baseline.append(curve_distance(planner.normalised_.mean(axis=0), demos[k].states))
@@ -208,7 +231,7 @@ def test_data_in_other_units_gives_the_same_plan_in_those_units(
 ) -> None:
     scaled = [Demonstration(d.t, 1000.0 * d.states, 1000.0 * d.initial_condition) for d in demos]
     query = np.mean([d.initial_condition for d in demos], axis=0) + 0.002
-    plan_m = DTWLWRPlanner(n_steps=120).fit(demos).plan(query)
+    plan_m = DTWLWRPlanner(n_steps=120).fit(demos).plan(query)  # tuned: scale-free too
     plan_mm = DTWLWRPlanner(n_steps=120).fit(scaled).plan(1000.0 * query)
     np.testing.assert_allclose(plan_mm.states, 1000.0 * plan_m.states, rtol=1e-8, atol=1e-9)
     np.testing.assert_allclose(plan_mm.times, plan_m.times)
@@ -217,6 +240,7 @@ def test_data_in_other_units_gives_the_same_plan_in_those_units(
 def test_identical_initial_conditions_plan_the_mean_and_save(tmp_path: Path) -> None:
     demos = touch_demos(n_demos=4, seed=6, same_ic=True)
     planner = DTWLWRPlanner(n_steps=50).fit(demos)
+    assert planner.d_ == np.finfo(np.float64).max
     traj = planner.plan(demos[0].initial_condition + 0.05)  # anywhere: unbounded radius
     np.testing.assert_allclose(traj.diagnostics["weights"], 0.25)
     np.testing.assert_allclose(traj.states, planner.lwr_states_.mean(axis=0))
@@ -250,7 +274,7 @@ def test_plan_from_a_training_condition_reproduces_that_demonstration(
 
 
 def test_local_kernel_uses_only_the_near_demonstrations(demos: list[Demonstration]) -> None:
-    planner = DTWLWRPlanner(n_steps=120, d=0.008).fit(demos)
+    planner = DTWLWRPlanner(n_steps=120, d=0.008, reg=1e-3, blend=False).fit(demos)
     query = demos[0].initial_condition
     traj = planner.plan(query)
     near = np.linalg.norm(planner.initial_conditions_ - query, axis=1) <= 0.008
@@ -328,14 +352,25 @@ def test_durations_the_slope_constraint_cannot_align(demos: list[Demonstration])
         {"name": "slow"},
     )
     bad = [*demos[:3], stretched, *demos[4:]]
+    # The default resampling aligns any duration.
+    assert list(DTWLWRPlanner(n_steps=60).fit(bad).kept_) == list(range(len(bad)))
+    # On the common time step it cannot: strict raises, naming it ...
+    common = {"n_steps": 60, "time_mode": "common_step"}
     with pytest.raises(PlanningError, match=r"demos\[3\] \(slow\): lasts .* s but the reference"):
-        DTWLWRPlanner().fit(bad)
+        DTWLWRPlanner(strict=True, **common).fit(bad)
     with pytest.raises(PlanningError, match=r"outside 1/2\.\.2"):
-        DTWLWRPlanner().fit(bad)
+        DTWLWRPlanner(strict=True, **common).fit(bad)
+    # ... and otherwise it is dropped with a warning naming it, and the rest is learned.
+    with pytest.warns(UserWarning, match=r"demos\[3\] \(slow\).*dropped"):
+        planner = DTWLWRPlanner(**common).fit(bad)
+    assert list(planner.kept_) == [0, 1, 2, 4, 5, 6, 7]
+    assert len(planner.dropped_) == 1 and "slow" in planner.dropped_[0]
+    assert planner.initial_conditions_.shape[0] == 7
+    planner.plan(demos[0].initial_condition)
 
 
 def test_no_demonstration_within_d_of_the_query(demos: list[Demonstration]) -> None:
-    planner = DTWLWRPlanner(n_steps=60, d=0.005).fit(demos)
+    planner = DTWLWRPlanner(n_steps=60, d=0.005, reg=1e-3).fit(demos)
     query = np.array([0.5, 0.5, 0.5])
     nearest = np.linalg.norm(planner.initial_conditions_ - query, axis=1).min()
     with pytest.raises(PlanningError, match=rf"within d = 0\.005 .* distance {nearest:.4f}"):
@@ -353,6 +388,7 @@ def test_letters_leave_one_out(letters_dir: Path, letter: str) -> None:
     for k in range(len(demos)):
         planner = DTWLWRPlanner().fit(demos[:k] + demos[k + 1 :])
         traj = planner.plan(pos[k, 0])
+        assert planner.blend_[0] > 0.95  # the start point is where a letter starts
         assert traj.diagnostics["n_in_kernel"] >= 1
         assert np.linalg.norm(traj.states[0] - pos[k, 0]) < 5e-3 * span
         errors.append(curve_distance(traj.states, pos[k]))

@@ -1,0 +1,292 @@
+"""Choice of the kernel radius d (eq. 7) and of the regularisation of Sigma_ini by
+leave-one-out cross-validation over the training demonstrations.
+
+Once the demonstrations are time-normalised, a plan is one weighted sum of them
+(:func:`.lwr.lwr_weights`), so leave-one-out is cheap: for every training demonstration j,
+every radius and every regularisation, the plan of the other M - 1 from xi_ini^j is compared
+with demonstration j in the aligned time (mean error norm over the N steps, the paper's
+"RMS error"), and the pair is chosen as described below.
+
+The grid holds the two special cases the method spans, so the tuned planner does not lose
+to either in this cross-validation (to the mean, not at all; to the smallest radius, by at
+most one standard error):
+
+- a very large regularisation (:data:`REG_MEAN`): the weights of eq. 11 become h_j / n, the
+  kernel-weighted mean of the time-normalised demonstrations;
+- the smallest radius (:func:`radius_grid`): the largest distance from a training condition
+  to its nearest other one, so that every fold still has a demonstration in its kernel;
+  most folds then hold one or two, close to nearest-neighbour.
+
+Per-step shrinkage (``blend``): eq. 11 uses one regression gain at every step, but how much
+the initial condition says about the state changes along the motion (at the start of a
+handwritten letter the start point *is* the state; half-way it says little). With blending,
+the plan is the kernel-weighted mean plus ``c_i`` times the covariance term of eq. 11, with
+``c_i`` in [0, 1] at every aligned step i the least-squares shrinkage over the folds (closed
+form, smoothed over a few steps): the Gaussian conditional expectation with the gain shrunk
+per step towards zero, where the folds show that it only adds noise.
+
+The radius follows the one-standard-error rule (Hastie, Tibshirani and Friedman, 7.10): the
+largest radius (the most demonstrations in the kernel) whose best error is within one
+standard error (over the folds) of the lowest, then the regularisation with the lowest
+error at that radius (ties to the larger). With 8-16 demonstrations the curve is noisy;
+picking the bare minimum over the radii chooses the noise (on letters2d, kernels of two or
+three demonstrations that lose to the mean on the held-out ones).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .lwr import kernel_terms
+
+REG_MEAN = 1.0e12
+"""A regularisation so large that eq. 11 is the kernel-weighted mean (to 1e-12)."""
+
+REG_GRID = (REG_MEAN, 10.0, 1.0, 0.3, 0.1, 0.03, 0.01, 1.0e-3)
+"""Regularisations tried, relative to trace(Sigma_ini) / K, largest first."""
+
+N_RADII = 6
+"""Number of radii tried, geometrically spaced from the smallest to the diameter."""
+
+ONE_SE = True
+"""Apply the one-standard-error rule to the radius (False: the bare minimum)."""
+
+BLEND_SMOOTHING = 0.02
+"""Smoothing of the per-step shrinkage, as a fraction of the N - 1 steps."""
+
+_D_MARGIN = 1.0e-9  # relative margin on radii, against rounding at the far end
+
+
+@dataclass(frozen=True)
+class CVResult:
+    """Outcome of :func:`cross_validate`.
+
+    Attributes
+    ----------
+    d_grid : ndarray of shape (A,)
+        Radii tried, largest first.
+    reg_grid : ndarray of shape (B,)
+        Regularisations tried, largest first.
+    errors : ndarray of shape (A, B)
+        Mean leave-one-out error of every pair (inf where a fold had an empty kernel).
+    d : float
+        Chosen radius.
+    reg : float
+        Chosen regularisation.
+    blend : ndarray of shape (N,)
+        Per-step shrinkage c_i of the covariance term for the chosen pair (ones without
+        blending).
+    """
+
+    d_grid: np.ndarray
+    reg_grid: np.ndarray
+    errors: np.ndarray
+    d: float
+    reg: float
+    blend: np.ndarray
+
+
+def pairwise_distances(initial_conditions: np.ndarray) -> np.ndarray:
+    """Euclidean distances between the rows of ``initial_conditions`` (M, K); shape (M, M)."""
+    diff = initial_conditions[:, None, :] - initial_conditions[None, :, :]
+    return np.sqrt(np.sum(diff * diff, axis=2))
+
+
+def diameter_radius(initial_conditions: np.ndarray) -> float:
+    """The largest distance between two training conditions (slightly enlarged against
+    rounding): every query inside their convex hull then has all of them in its kernel.
+    The largest float when all conditions coincide (every plan is then the mean)."""
+    diameter = float(pairwise_distances(initial_conditions).max())
+    return diameter * (1.0 + _D_MARGIN) if diameter > 0 else float(np.finfo(np.float64).max)
+
+
+def radius_grid(initial_conditions: np.ndarray, n_radii: int = N_RADII) -> np.ndarray:
+    """Radii from the diameter down to the largest nearest-other distance, largest first.
+
+    Parameters
+    ----------
+    initial_conditions : ndarray of shape (M, K)
+    n_radii : int
+
+    Returns
+    -------
+    d_grid : ndarray of shape (<= n_radii,)
+        Geometrically spaced, distinct; one value when all conditions coincide.
+    """
+    dist = pairwise_distances(initial_conditions)
+    top = diameter_radius(initial_conditions)
+    if not dist.max() > 0:
+        return np.array([top])
+    np.fill_diagonal(dist, np.inf)
+    low = float(dist.min(axis=1).max()) * (1.0 + _D_MARGIN)
+    grid = np.geomspace(top, min(low, top), n_radii)
+    return np.unique(grid)[::-1]
+
+
+def fold_plans(
+    initial_conditions: np.ndarray,
+    states: np.ndarray,
+    held: int,
+    d_grid: np.ndarray,
+    reg_grid: np.ndarray,
+    sign: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Plans of all but ``held`` from its condition: the mean and eq. 11 for every (d, reg).
+
+    Parameters
+    ----------
+    initial_conditions : ndarray of shape (M, K)
+    states : ndarray of shape (M, N, D)
+        Time-normalised demonstrations (what eq. 11 averages).
+    held : int
+        The demonstration left out.
+    d_grid, reg_grid : ndarray of shape (A,) and (B,)
+    sign : float
+        Sign of the covariance term of eq. 11.
+
+    Returns
+    -------
+    means : ndarray of shape (A, N, D)
+        Kernel-weighted mean for every radius (NaN where the kernel is empty).
+    plans : ndarray of shape (A, B, N, D)
+        Eq. 11 for every pair (NaN where the kernel is empty).
+    """
+    train = np.arange(initial_conditions.shape[0]) != held
+    ics, query = initial_conditions[train], initial_conditions[held]
+    flat = states[train].reshape(ics.shape[0], -1)
+    n_a, n_b = d_grid.shape[0], reg_grid.shape[0]
+    means = np.full((n_a, *states.shape[1:]), np.nan)
+    plans = np.full((n_a, n_b, *states.shape[1:]), np.nan)
+    distances = np.sqrt(np.sum((ics - query) ** 2, axis=1))
+    for a, d in enumerate(d_grid):
+        h = (distances <= d).astype(np.float64)
+        if not h.any():
+            continue
+        weights = np.empty((n_b + 1, ics.shape[0]))
+        for b, reg in enumerate(reg_grid):
+            base, mu, centred, precision = kernel_terms(ics, h, float(reg))
+            weights[b] = base * (1.0 + sign * (centred @ (precision @ (query - mu))))
+        weights[n_b] = h / h.sum()
+        out = (weights @ flat).reshape(n_b + 1, *states.shape[1:])
+        plans[a], means[a] = out[:n_b], out[n_b]
+    return means, plans
+
+
+def smooth_steps(values: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing along the last axis (edges held), sigma in steps."""
+    radius = int(np.ceil(3.0 * sigma))
+    if sigma <= 0 or radius < 1:
+        return values
+    k = np.arange(-radius, radius + 1, dtype=np.float64)
+    kernel = np.exp(-0.5 * (k / sigma) ** 2)
+    kernel /= kernel.sum()
+    pad = [(0, 0)] * (values.ndim - 1) + [(radius, radius)]
+    padded = np.pad(values, pad, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, kernel.shape[0], axis=-1)
+    return windows @ kernel
+
+
+def blend_curves(
+    means: np.ndarray, plans: np.ndarray, targets: np.ndarray, sigma: float
+) -> np.ndarray:
+    """Least-squares per-step shrinkage of the covariance term over the folds.
+
+    Parameters
+    ----------
+    means : ndarray of shape (M, A, N, D)
+        Kernel-weighted mean of every fold and radius.
+    plans : ndarray of shape (M, A, B, N, D)
+        Eq. 11 of every fold and pair.
+    targets : ndarray of shape (M, N, D)
+        The held-out demonstrations.
+    sigma : float
+        Smoothing of the curves along the steps, in steps.
+
+    Returns
+    -------
+    c : ndarray of shape (A, B, N)
+        argmin_c sum_j ||m_j + c (r_j - m_j) - y_j||^2 at every step, clipped to [0, 1] and
+        smoothed (folds with an empty kernel left out).
+    """
+    diff = np.nan_to_num(plans - means[:, :, None])
+    res = np.nan_to_num(targets[:, None, None] - means[:, :, None])
+    num = np.einsum("jabnd,jabnd->abn", diff, res)
+    den = np.einsum("jabnd,jabnd->abn", diff, diff)
+    c = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+    return smooth_steps(np.clip(c, 0.0, 1.0), sigma)
+
+
+def cross_validate(
+    initial_conditions: np.ndarray,
+    states: np.ndarray,
+    d_grid: np.ndarray,
+    reg_grid: np.ndarray,
+    sign: float = 1.0,
+    blend: bool = True,
+) -> CVResult:
+    """Leave-one-out over the training demonstrations for every (d, reg) of the grids.
+
+    Parameters
+    ----------
+    initial_conditions : ndarray of shape (M, K)
+    states : ndarray of shape (M, N, D)
+    d_grid : ndarray of shape (A,)
+        Radii, largest first (one value to tune only the regularisation).
+    reg_grid : ndarray of shape (B,)
+        Regularisations, largest first (one value to tune only the radius).
+    sign : float
+    blend : bool
+        Fit the per-step shrinkage of the covariance term (else ``c = 1``: eq. 11).
+
+    Returns
+    -------
+    CVResult
+    """
+    d_grid = np.asarray(d_grid, dtype=np.float64)
+    reg_grid = np.asarray(reg_grid, dtype=np.float64)
+    folds = [
+        fold_plans(initial_conditions, states, j, d_grid, reg_grid, sign)
+        for j in range(initial_conditions.shape[0])
+    ]
+    means = np.stack([f[0] for f in folds])  # (M, A, N, D)
+    plans = np.stack([f[1] for f in folds])  # (M, A, B, N, D)
+    n_steps = states.shape[1]
+    if blend:
+        curves = blend_curves(means, plans, states, BLEND_SMOOTHING * (n_steps - 1))
+        plans = means[:, :, None] + curves[None, ..., None] * (plans - means[:, :, None])
+    else:
+        curves = np.ones((d_grid.shape[0], reg_grid.shape[0], n_steps))
+    per_fold = np.linalg.norm(plans - states[:, None, None], axis=-1).mean(axis=-1)
+    per_fold = np.where(np.isnan(per_fold), np.inf, per_fold)  # (M, A, B)
+    a, b = one_standard_error(per_fold)
+    return CVResult(
+        d_grid, reg_grid, per_fold.mean(axis=0), float(d_grid[a]), float(reg_grid[b]), curves[a, b]
+    )
+
+
+def one_standard_error(per_fold: np.ndarray) -> tuple[int, int]:
+    """The largest radius within one standard error of the best, and its best regularisation.
+
+    Parameters
+    ----------
+    per_fold : ndarray of shape (M, A, B)
+        Error of every fold for every (d, reg); inf for an empty kernel. Radii largest
+        first.
+
+    Returns
+    -------
+    a, b : int
+        Indices into the radius and regularisation grids.
+    """
+    errors = per_fold.mean(axis=0)
+    if not np.isfinite(errors).any():
+        return 0, 0
+    a, b = np.unravel_index(int(np.argmin(errors)), errors.shape)
+    if ONE_SE:
+        best = per_fold[:, a, b]
+        threshold = errors[a, b] + float(np.std(best, ddof=1)) / np.sqrt(best.shape[0])
+        a = int(np.argmax(errors.min(axis=1) <= threshold))
+        b = int(np.argmin(errors[a]))
+    return int(a), int(b)
