@@ -187,6 +187,15 @@ class DTWLWRPlanner(Planner):
         One line per demonstration left out (name and reason).
     mu_ini_, centred_, precision_ : ndarray of shape (K,), (M, K), (K, K)
         Eqs. 8-9 for the kernel holding every demonstration (computed once at ``fit``).
+    gain_ : ndarray of shape (M, K)
+        ``sign / M * centred_ @ precision_``: eq. 11's weights minus 1 / M are
+        ``gain_ @ (query - mu_ini_)`` for that kernel.
+    ic_radius_ : float
+        Largest distance of a training initial condition from ``mu_ini_``.
+    phase_ : ndarray of shape (N,)
+        linspace(0, 1, N): the plan's times are ``phase_ * duration``.
+    blend_flat_ : ndarray of shape (N * D,)
+        ``blend_`` repeated over the D columns of each step (the plan's flat layout).
     """
 
     name = "dtw_lwr"
@@ -280,10 +289,14 @@ class DTWLWRPlanner(Planner):
         self.shifts_ = result.shifts
         self.kept_ = result.kept
         self.dropped_ = result.dropped
+        self.phase_ = np.linspace(0.0, 1.0, self.n_steps)
         self._tune(ics)
+        self.blend_flat_ = np.repeat(self.blend_, self.lwr_states_.shape[2])
         _, self.mu_ini_, self.centred_, self.precision_ = kernel_terms(
             ics, np.ones(ics.shape[0]), self.reg_
         )
+        self.gain_ = SIGNS[self.sign] / ics.shape[0] * (self.centred_ @ self.precision_)
+        self.ic_radius_ = float(np.sqrt((self.centred_**2).sum(axis=1)).max())
         return self
 
     def _tune(self, ics: np.ndarray) -> None:
@@ -307,6 +320,17 @@ class DTWLWRPlanner(Planner):
         cv = cross_validate(ics, self.lwr_states_, d_grid, reg_grid, sign, self.blend)
         self.d_, self.reg_, self.blend_ = cv.d, cv.reg, cv.blend
         self.cv_d_grid_, self.cv_reg_grid_, self.cv_errors_ = cv.d_grid, cv.reg_grid, cv.errors
+
+    def _all_in_kernel(
+        self, ics: np.ndarray, query: np.ndarray, offset: np.ndarray, d: float
+    ) -> bool:
+        """Whether every demonstration lies within ``d`` of the query: first the cheap
+        sufficient test ||q - mu_ini|| + max_j ||xi_ini^j - mu_ini|| <= d (triangle
+        inequality), else the distances themselves."""
+        if float(np.sqrt(offset @ offset)) + float(self.ic_radius_) <= d:
+            return True
+        diff = ics - query
+        return bool(((diff * diff).sum(axis=1) <= d * d).all())
 
     def fit_report(self) -> dict[str, Any]:
         """The chosen d and reg, the cross-validation curve (-1 where a fold had an empty
@@ -352,40 +376,42 @@ class DTWLWRPlanner(Planner):
             within ``d`` of it (the message gives the nearest distance and ``d``).
         """
         start = time.perf_counter()
-        self.check_fitted()
-        ics = self.initial_conditions_
+        try:
+            ics = self.initial_conditions_
+        except AttributeError:
+            self.check_fitted()  # raises NotFittedError
+            raise
         query = self.check_query(initial_condition, ics.shape[1])
         d, sign = float(self.d_), SIGNS[self.sign]
-        diff = ics - query
-        inside = np.einsum("jk,jk->j", diff, diff) <= d * d
-        m = inside.shape[0]
+        m = ics.shape[0]
         pair = np.empty((2, m))  # the kernel-weighted mean, and eq. 11 minus it
-        if inside.all():
-            h = np.ones(m)
+        offset = query - self.mu_ini_
+        if self._all_in_kernel(ics, query, offset, d):  # the kernel fixed at fit
+            h, n_in = np.ones(m), m
             pair[0] = 1.0 / m
-            pair[1] = sign * (self.centred_ @ (self.precision_ @ (query - self.mu_ini_))) / m
+            pair[1] = self.gain_ @ offset
         else:
             h = box_kernel(ics, query, d)
-            pair[0] = h / h.sum()
+            n_in = int(h.sum())
+            pair[0] = h / n_in
             pair[1] = lwr_weights(ics, h, query, float(self.reg_), sign) - pair[0]
-        w = pair[0] + pair[1]
         lwr_states = self.lwr_states_
         n_steps, n_dims = lwr_states.shape[1], lwr_states.shape[2]
-        mean, term = pair @ lwr_states.reshape(m, n_steps * n_dims)
-        states = mean.reshape(n_steps, n_dims) + self.blend_[:, None] * term.reshape(
-            n_steps, n_dims
-        )
-        n_in = int(h.sum())
+        rows = pair @ lwr_states.reshape(m, n_steps * n_dims)
+        flat = rows[1]
+        flat *= self.blend_flat_  # c_i repeated over the D columns of step i
+        flat += rows[0]
+        states = flat.reshape(n_steps, n_dims)
         duration = float(h @ self.durations_) / n_in
         diagnostics = {
-            "weights": w,
+            "weights": pair[0] + pair[1],
             "kernel": h,
             "n_in_kernel": n_in,
             "d": d,
             "reg": float(self.reg_),
             "duration": duration,
         }
-        times = np.linspace(0.0, duration, n_steps)
+        times = self.phase_ * duration
         diagnostics["plan_ms"] = (time.perf_counter() - start) * 1e3
         return Trajectory(times=times, states=states, diagnostics=diagnostics)
 

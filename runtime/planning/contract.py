@@ -52,6 +52,8 @@ def _as_finite_array(value: Any, name: str, ndim: int) -> np.ndarray:
         raise PlanningError(f"{name}: expected {ndim} dimension(s), got shape {arr.shape}")
     if arr.size == 0:
         raise PlanningError(f"{name}: empty array of shape {arr.shape}")
+    if np.isfinite(arr.sum()):  # one pass on the usual path (the sum is finite)
+        return arr
     bad = ~np.isfinite(arr)
     if bad.any():
         first = tuple(int(i) for i in np.argwhere(bad)[0])
@@ -153,10 +155,14 @@ class Trajectory:
                 f"trajectory: times of shape {times.shape} and states of shape "
                 f"{states.shape} do not match (expected (N,) and (N, D))"
             )
-        if not (np.isfinite(times).all() and np.isfinite(states).all()):
+        # One pass each on the usual path: a sum is finite unless a value is NaN/inf (or it
+        # overflows, when the exact check decides); times increase unless a step is <= 0.
+        if not (np.isfinite(times.sum()) and np.isfinite(states.sum())) and not (
+            np.isfinite(times).all() and np.isfinite(states).all()
+        ):
             raise PlanningError("trajectory: NaN or infinite values in the plan")
-        steps = np.diff(times)
-        if (steps <= 0).any():
+        if not (times[1:] > times[:-1]).all():
+            steps = np.diff(times)
             i = int(np.argmax(steps <= 0))
             raise PlanningError(
                 f"trajectory: times must strictly increase (times[{i + 1}] = "
@@ -306,7 +312,7 @@ class Planner:
 
     def check_fitted(self) -> None:
         """Raise :class:`NotFittedError` unless :meth:`fit` has been called."""
-        if not self.is_fitted:
+        if not any(k.endswith("_") and not k.startswith("_") for k in vars(self)):
             raise NotFittedError(
                 f"{type(self).__name__} is not fitted: call fit(demos) before plan()"
             )
