@@ -192,6 +192,11 @@ class DTWLWRPlanner(Planner):
         ``gain_ @ (query - mu_ini_)`` for that kernel.
     ic_radius_ : float
         Largest distance of a training initial condition from ``mu_ini_``.
+    mean_flat_, slope_ : ndarray of shape (N * D,) and (K, N * D)
+        For that kernel the plan is affine in the query: ``mean_flat_ + (query - mu_ini_)
+        @ slope_`` (the shrunk eq. 11, flattened), computed once at ``fit``.
+    duration_all_ : float
+        Mean duration of the demonstrations (the plan's duration for that kernel).
     phase_ : ndarray of shape (N,)
         linspace(0, 1, N): the plan's times are ``phase_ * duration``.
     blend_flat_ : ndarray of shape (N * D,)
@@ -297,6 +302,10 @@ class DTWLWRPlanner(Planner):
         )
         self.gain_ = SIGNS[self.sign] / ics.shape[0] * (self.centred_ @ self.precision_)
         self.ic_radius_ = float(np.sqrt((self.centred_**2).sum(axis=1)).max())
+        flat = self.lwr_states_.reshape(ics.shape[0], -1)
+        self.mean_flat_ = flat.mean(axis=0)
+        self.slope_ = (self.gain_.T @ flat) * self.blend_flat_
+        self.duration_all_ = float(self.durations_.mean())
         return self
 
     def _tune(self, ics: np.ndarray) -> None:
@@ -384,27 +393,31 @@ class DTWLWRPlanner(Planner):
         query = self.check_query(initial_condition, ics.shape[1])
         d, sign = float(self.d_), SIGNS[self.sign]
         m = ics.shape[0]
-        pair = np.empty((2, m))  # the kernel-weighted mean, and eq. 11 minus it
         offset = query - self.mu_ini_
-        if self._all_in_kernel(ics, query, offset, d):  # the kernel fixed at fit
+        lwr_states = self.lwr_states_
+        n_steps, n_dims = lwr_states.shape[1], lwr_states.shape[2]
+        if self._all_in_kernel(ics, query, offset, d):  # the kernel fixed at fit: affine in q
             h, n_in = np.ones(m), m
-            pair[0] = 1.0 / m
-            pair[1] = self.gain_ @ offset
+            flat = offset @ self.slope_
+            flat += self.mean_flat_
+            weights = self.gain_ @ offset
+            weights += 1.0 / m
+            duration = float(self.duration_all_)
         else:
             h = box_kernel(ics, query, d)
             n_in = int(h.sum())
+            pair = np.empty((2, m))  # the kernel-weighted mean, and eq. 11 minus it
             pair[0] = h / n_in
             pair[1] = lwr_weights(ics, h, query, float(self.reg_), sign) - pair[0]
-        lwr_states = self.lwr_states_
-        n_steps, n_dims = lwr_states.shape[1], lwr_states.shape[2]
-        rows = pair @ lwr_states.reshape(m, n_steps * n_dims)
-        flat = rows[1]
-        flat *= self.blend_flat_  # c_i repeated over the D columns of step i
-        flat += rows[0]
+            rows = pair @ lwr_states.reshape(m, n_steps * n_dims)
+            flat = rows[1]
+            flat *= self.blend_flat_  # c_i repeated over the D columns of step i
+            flat += rows[0]
+            weights = pair[0] + pair[1]
+            duration = float(h @ self.durations_) / n_in
         states = flat.reshape(n_steps, n_dims)
-        duration = float(h @ self.durations_) / n_in
         diagnostics = {
-            "weights": pair[0] + pair[1],
+            "weights": weights,
             "kernel": h,
             "n_in_kernel": n_in,
             "d": d,

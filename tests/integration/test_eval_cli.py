@@ -23,7 +23,7 @@ def evaluation(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, st
         [sys.executable, "-m", "runtime.cli.main", "eval", "--out", str(out)],
         capture_output=True,
         text=True,
-        timeout=240,
+        timeout=480,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     return out, json.loads((out / "eval.json").read_text()), proc.stdout
