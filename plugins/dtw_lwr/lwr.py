@@ -141,11 +141,26 @@ def kernel_terms(
     precision : ndarray of shape (K, K)
         The regularised inverse of Sigma_ini (eq. 9, :func:`kernel_precision`).
     """
+    weights, mu, centred, sigma = kernel_statistics(initial_conditions, h)
+    return weights, mu, centred, kernel_precision(sigma, reg)
+
+
+def kernel_statistics(
+    initial_conditions: np.ndarray, h: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """h / n, mu_ini (eq. 8), xi_ini^j - mu_ini and Sigma_ini (eq. 9) of a kernel h (M,).
+
+    Returns
+    -------
+    weights : ndarray of shape (M,)
+    mu : ndarray of shape (K,)
+    centred : ndarray of shape (M, K)
+    sigma : ndarray of shape (K, K)
+    """
     weights = h / h.sum()
     mu = weights @ initial_conditions  # eq. 8
     centred = initial_conditions - mu
-    sigma = (centred * weights[:, None]).T @ centred  # eq. 9
-    return weights, mu, centred, kernel_precision(sigma, reg)
+    return weights, mu, centred, (centred * weights[:, None]).T @ centred  # eq. 9
 
 
 def lwr_weights(

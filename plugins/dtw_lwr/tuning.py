@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .lwr import kernel_terms
+from .lwr import kernel_statistics
 
 REG_MEAN = 1.0e12
 """A regularisation so large that eq. 11 is the kernel-weighted mean (to 1e-12)."""
@@ -165,13 +165,43 @@ def fold_plans(
         if not h.any():
             continue
         weights = np.empty((n_b + 1, ics.shape[0]))
-        for b, reg in enumerate(reg_grid):
-            base, mu, centred, precision = kernel_terms(ics, h, float(reg))
-            weights[b] = base * (1.0 + sign * (centred @ (precision @ (query - mu))))
-        weights[n_b] = h / h.sum()
+        base, mu, centred, sigma = kernel_statistics(ics, h)
+        terms = regularised_terms(centred, sigma, query - mu, reg_grid)
+        weights[:n_b] = base * (1.0 + sign * terms)
+        weights[n_b] = base
         out = (weights @ flat).reshape(n_b + 1, *states.shape[1:])
         plans[a], means[a] = out[:n_b], out[n_b]
     return means, plans
+
+
+def regularised_terms(
+    centred: np.ndarray, sigma: np.ndarray, offset: np.ndarray, reg_grid: np.ndarray
+) -> np.ndarray:
+    """``centred @ (Sigma + reg tr / K I)^-1 offset`` for every reg, from one eigh of Sigma.
+
+    The same values as :func:`.lwr.kernel_precision` (the pseudo-inverse's cutoff for
+    ``reg = 0``; zero for a zero Sigma), one decomposition for the whole grid.
+
+    Parameters
+    ----------
+    centred : ndarray of shape (M, K)
+    sigma : ndarray of shape (K, K)
+    offset : ndarray of shape (K,)
+    reg_grid : ndarray of shape (B,)
+
+    Returns
+    -------
+    terms : ndarray of shape (B, M)
+    """
+    k = sigma.shape[0]
+    scale = float(np.trace(sigma)) / k
+    if scale <= 0.0:
+        return np.zeros((reg_grid.shape[0], centred.shape[0]))
+    lam, vecs = np.linalg.eigh(sigma)
+    shifted = lam[None, :] + reg_grid[:, None] * scale  # (B, K)
+    cutoff = k * np.finfo(np.float64).eps * np.abs(lam).max()
+    inv = np.divide(1.0, shifted, out=np.zeros_like(shifted), where=np.abs(shifted) > cutoff)
+    return (inv * (vecs.T @ offset)[None, :]) @ (centred @ vecs).T
 
 
 def smooth_steps(values: np.ndarray, sigma: float) -> np.ndarray:

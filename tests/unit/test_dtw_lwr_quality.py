@@ -198,3 +198,21 @@ def test_the_literal_alias_switches_every_deviation_off() -> None:
     assert params["time_mode"] == "common_step" and params["recentre"] is False
     assert params["blend"] is False and params["sign"] == "plus"
     assert set(params) == set(DTWLWRPlanner.param_defaults())
+
+
+def test_one_decomposition_gives_every_regularisation_of_the_grid() -> None:
+    from plugins.dtw_lwr.lwr import kernel_statistics, kernel_terms
+    from plugins.dtw_lwr.tuning import regularised_terms
+
+    rng = np.random.default_rng(3)
+    regs = np.array([REG_MEAN, 1.0, 0.01, 1e-3, 0.0])
+    for k, m in ((3, 8), (2, 10), (3, 2), (6, 4)):  # full rank and rank-deficient Sigma_ini
+        ics, query = rng.normal(size=(m, k)), rng.normal(size=k)
+        h = np.ones(m)
+        h[1:][rng.random(m - 1) < 0.2] = 0.0
+        _, mu, centred, sigma = kernel_statistics(ics, h)
+        got = regularised_terms(centred, sigma, query - mu, regs)
+        assert got.shape == (len(regs), m)
+        for row, reg in zip(got, regs, strict=True):
+            precision = kernel_terms(ics, h, float(reg))[3]
+            np.testing.assert_allclose(row, centred @ (precision @ (query - mu)), atol=1e-9)
