@@ -26,8 +26,8 @@ def test_load_letter(letters_dir: Path) -> None:
     assert "2Dletters/S.mat" in demos[0].metadata["source"]
 
 
-def test_repository_copy_has_four_letters_and_readme() -> None:
-    assert letters_available(REPO_COPY) == ["A", "C", "G", "S"]
+def test_repository_copy_has_all_26_letters_and_readme() -> None:
+    assert letters_available(REPO_COPY) == [chr(c) for c in range(ord("A"), ord("Z") + 1)]
     assert "MIT" in (REPO_COPY / "README.md").read_text()
     assert len(load_letters(REPO_COPY, "G")) >= 10
 
