@@ -82,34 +82,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def parse_params(items: list[str], planners: list[str]) -> dict[str, dict[str, Any]]:
     """``["dtw_lwr.d=0.05", ...]`` -> ``{"dtw_lwr": {"d": 0.05}}``; values parsed as JSON."""
-    from runtime.planning import parse_param
+    from runtime.planning import parse_planner_params
 
-    params: dict[str, dict[str, Any]] = {name: {} for name in planners}
-    for item in items:
-        try:
-            key, value = parse_param(item)
-        except ValueError:
-            raise SystemExit(f"lfd eval: --param {item!r}: expected PLANNER.KEY=VALUE") from None
-        name, dot, param = key.partition(".")
-        if not dot or not param:
-            raise SystemExit(f"lfd eval: --param {item!r}: expected PLANNER.KEY=VALUE")
-        if name not in params:
-            raise SystemExit(f"lfd eval: --param {item!r}: planner {name!r} is not evaluated")
-        params[name][param] = value
-    return params
+    try:
+        return parse_planner_params(items, planners)
+    except ValueError as exc:
+        raise SystemExit(f"lfd eval: {exc}") from None
 
 
-def task_success_fn(task: str):
-    """A success function for :func:`runtime.planning.evaluation.leave_one_out` on ``task``."""
-    from sim.tasks import split_states, task_success
+def task_success_fn(task: str, return_tolerance: float | None = None):
+    """A success function for :func:`runtime.planning.evaluation.leave_one_out` on ``task``.
+
+    The plan is judged against the held-out demonstration's true start (its first recorded
+    right tip), with ``return_tolerance`` (m; default :data:`sim.tasks.RETURN_TOLERANCE`)
+    for the return of TOUCH AND RETURN.
+    """
+    from sim.tasks import RETURN_TOLERANCE, split_states, task_success
+
+    tolerance = RETURN_TOLERANCE if return_tolerance is None else return_tolerance
 
     def success(traj, held_out) -> dict[str, Any]:
         # The left tip is where the held-out demonstration had it: its right start plus
         # the initial condition (at execution both tips are measured).
-        right, left = split_states(
-            task, traj.states, held_out.initial_condition, right_start=held_out.states[0, :3]
-        )
-        result = task_success(task, right, left)
+        start = held_out.states[0, :3]
+        right, left = split_states(task, traj.states, held_out.initial_condition, right_start=start)
+        result = task_success(task, right, left, right_start=start, return_tolerance=tolerance)
         return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in result.items()}
 
     return success
@@ -124,6 +121,7 @@ def evaluate_tasks(
     """Leave-one-out on each task's demonstrations; returns (results for JSON, artefacts
     for figures)."""
     from runtime.planning.evaluation import leave_one_out
+    from sim.tasks import return_tolerance
 
     results: dict[str, Any] = {}
     artefacts: dict[str, Any] = {}
@@ -136,7 +134,7 @@ def evaluate_tasks(
                 demos,
                 name,
                 params.get(name),
-                success_fn=task_success_fn(task),
+                success_fn=task_success_fn(task, return_tolerance(demos)),
                 progress=lambda line, task=task: progress(f"[{task}] {line}"),
             )
             results[task][name] = summary.as_dict()
@@ -267,6 +265,22 @@ def tuning_table(results: dict[str, Any]) -> str:
     return "\n".join(lines) + ("\n\n```\n" + "\n\n".join(curves) + "\n```" if curves else "")
 
 
+def residual_table(residuals: dict[str, Any]) -> str:
+    """A markdown table of :func:`sim.tasks.affine_residual` per task (millimetres)."""
+    lines = [
+        "| task | global affine fit, LOO (mm) | max (mm) | local fit, 1 cm (mm) | spread (mm) "
+        "| tremor (mm) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for task, r in residuals.items():
+        lines.append(
+            f"| {task} | {_fmt(r['global_mean'], 1e3)} | {_fmt(r['global_max'], 1e3)} "
+            f"| {_fmt(r['local_mean'], 1e3, 3)} | {_fmt(r['spread'], 1e3, 1)} "
+            f"| {_fmt(r['tremor'], 1e3, 3)} |"
+        )
+    return "\n".join(lines)
+
+
 def write_report(out: Path, payload: dict[str, Any], figures: list[Path]) -> Path:
     """Write ``report.md`` with both tables and links to the figures."""
     parts = [
@@ -285,6 +299,16 @@ def write_report(out: Path, payload: dict[str, Any], figures: list[Path]) -> Pat
         tuning_table(payload["tasks"]),
         "",
     ]
+    if payload.get("affine_residual"):
+        parts += [
+            "## How far from affine the surgeon is (clean scripts)",
+            "",
+            "Leave-one-out affine fit of each clean script on the initial conditions of the "
+            "others, against an affine fit over a 1 cm neighbourhood (sim.tasks.affine_residual).",
+            "",
+            residual_table(payload["affine_residual"]),
+            "",
+        ]
     if payload.get("letters"):
         parts += [
             "## Real human demonstrations (letters2d, tablet units)",
@@ -351,8 +375,14 @@ def run(args: argparse.Namespace) -> int:
         if letters_dir
         else {}
     )
+    residuals = {}
+    if not args.sessions:
+        from sim.tasks import affine_residual
+
+        residuals = {task: affine_residual(task, args.n_demos, args.seed) for task in datasets}
     payload = {
         "source": source,
+        "affine_residual": residuals,
         "n_demos": {task: len(demos) for task, demos in datasets.items()},
         "seed": args.seed,
         "planners": planners,
@@ -365,6 +395,10 @@ def run(args: argparse.Namespace) -> int:
     print(task_table(results))
     print()
     print(tuning_table(results))
+
+    if residuals:
+        print()
+        print(residual_table(residuals))
     if letters:
         print()
         print(letters_table(letters))

@@ -12,7 +12,7 @@ the held-out demonstration two ways, both as a mean error norm (tablet units):
 The table gives, per letter, the mean over the folds of each error for every planner, then a
 summary: the median over the letters, on how many letters dtw_lwr beats each other planner
 (aligned error), and its worst ratio to the mean baseline. ``--json PATH`` writes it all,
-with a speed probe of the machine measured in the same run.
+with the speed probe of the machine measured in the same run (tools/benchlib.py).
 
 Usage::
 
@@ -22,7 +22,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -30,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from benchlib import machine_info
+from benchlib import Column, Report, add_json_argument
 
 from plugins.dtw_lwr import dtw
 from runtime.planning import Demonstration, get_planner, parse_param
@@ -98,22 +97,6 @@ def summarise(results: dict[str, dict[str, dict[str, float]]], main: str) -> dic
     return summary
 
 
-def speed_probe(repeat: int = 5) -> dict[str, float]:
-    """A fixed numpy workload (a weighted sum and a small DTW), median ms: the machine now."""
-    rng = np.random.default_rng(0)
-    y, w = rng.normal(size=(8, 6000)), rng.normal(size=8)
-    a, b = rng.normal(size=(200, 2)), rng.normal(size=(200, 2))
-    out = {}
-    for key, fn in (("weighted_sum_ms", lambda: w @ y), ("dtw_200_ms", lambda: dtw(a, b))):
-        times = []
-        for _ in range(repeat):
-            start = time.perf_counter()
-            fn()
-            times.append((time.perf_counter() - start) * 1e3)
-        out[key] = float(np.median(times))
-    return out
-
-
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Every letter asked for, as one JSON-able dict."""
     planners = {name: {} for name in args.planners}
@@ -129,8 +112,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             print(f"letter {letter} done", file=sys.stderr, flush=True)
     return {
         "benchmark": "bench_letters",
-        "machine": machine_info(loadavg=list(os.getloadavg()), numpy=np.__version__),
-        "speed_probe": speed_probe(),
         "dir": str(args.dir),
         "planners": planners,
         "letters": results,
@@ -139,29 +120,30 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def print_table(report: dict[str, Any]) -> None:
+def report_of(data: dict[str, Any]) -> Report:
     """Per letter, the aligned (and uniform) error of every planner, then the summary."""
-    names = list(report["planners"])
-    print("aligned error (uniform-time error), mean over leave-one-out folds, tablet units")
-    print(f"{'letter':>6} " + " ".join(f"{n:>17}" for n in names))
-    for letter, r in report["letters"].items():
-        cells = [f"{r[n]['aligned']:>7.3f} ({r[n]['uniform']:>6.3f})" for n in names]
-        print(f"{letter:>6} " + " ".join(f"{c:>17}" for c in cells))
-    s = report["summary"]
-    med = [f"{s['median']['aligned'][n]:>7.3f} ({s['median']['uniform'][n]:>6.3f})" for n in names]
-    print(f"{'median':>6} " + " ".join(f"{c:>17}" for c in med))
+    names = list(data["planners"])
+    out = Report(data, loadavg=list(os.getloadavg()), numpy=np.__version__)
+
+    def cell(name: str) -> Column:
+        return Column(name, lambda r: f"{r[name]['aligned']:.3f} ({r[name]['uniform']:.3f})")
+
+    rows = [{"letter": k, **r} for k, r in data["letters"].items()]
+    s = data["summary"]
+    rows.append(
+        {"letter": "median", **{n: {k: s["median"][k][n] for k in s["median"]} for n in names}}
+    )
+    out.add_text("aligned error (uniform-time error), mean over leave-one-out folds, tablet units")
+    out.add_table(rows, [Column("letter"), *(cell(n) for n in names)])
     main = names[0]
     for kind in ("aligned", "uniform"):
         wins = ", ".join(f"{n} {k}/{s['n_letters']}" for n, k in s["wins"][kind].items())
-        print(f"{main} better than ({kind}): {wins}")
+        out.add_text(f"{main} better than ({kind}): {wins}")
     if "worst_vs_mean" in s:
         w = s["worst_vs_mean"]
-        print(f"{main} worst ratio to mean (aligned): {w['ratio']:.3f} on {w['letter']}")
-    probe = report["speed_probe"]
-    print(
-        f"speed probe: weighted sum {probe['weighted_sum_ms']:.4f} ms, "
-        f"DTW 200x200 {probe['dtw_200_ms']:.2f} ms; wall {report['wall_s']:.1f} s"
-    )
+        out.add_text(f"{main} worst ratio to mean (aligned): {w['ratio']:.3f} on {w['letter']}")
+    out.add_text(f"wall {data['wall_s']:.1f} s")
+    return out
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -175,7 +157,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--param", action="append", default=[], metavar="PLANNER.KEY=VALUE", help="repeatable"
     )
     parser.add_argument("--progress", action="store_true", help="a line per letter on stderr")
-    parser.add_argument("--json", type=Path, default=None, help="write the report here")
+    add_json_argument(parser)
     args = parser.parse_args(argv)
     if not args.dir.is_dir():
         parser.error(f"--dir {args.dir}: no such folder")
@@ -188,12 +170,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    report = run(args)
-    print_table(report)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    report_of(run(args)).emit(args.json)
     return 0
 
 

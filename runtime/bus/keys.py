@@ -16,10 +16,13 @@ key                                       message             publisher -> subsc
 ``lfd/session/event``                     SessionEvent        master/executive -> recorder
 ``lfd/planner/plan``                      PlanRequest (query) -> PlanReply (reply)
 ``lfd/planner/select``                    PlannerSelect (query) -> Ack (reply)
+``lfd/planner/status``                    (query, no payload) -> PlannerStatus (reply)
+``lfd/planner/plans``                     PlanReply           planner -> recorder, rerun bridge
 ``lfd/stats/{node}``                      Stats               every node, 1 Hz
 ``lfd/fault/{node}``                      FaultEvent          any node, when it happens
 ``lfd/heartbeat/{node}``                  Heartbeat           every node, 1 Hz
 ``lfd/alive/{node}``                      (liveliness token)  every node
+``lfd/replay/{node}``                     ReplayControl       any client -> replay node
 ========================================  ==================  ==============================
 
 ``arm`` is ``"right"`` or ``"left"``; node names match ``[A-Za-z0-9][A-Za-z0-9_-]*`` and
@@ -39,8 +42,10 @@ from runtime.bus.messages import (
     Message,
     OperatingState,
     PlannerSelect,
+    PlannerStatus,
     PlanReply,
     PlanRequest,
+    ReplayControl,
     SessionEvent,
     Setpoint,
     SlaveState,
@@ -151,6 +156,14 @@ class Keys:
         """Queryable: :class:`PlannerSelect` payload, :class:`Ack` reply."""
         return f"{self._p}planner/select"
 
+    def planner_status(self) -> str:
+        """Queryable: no payload, :class:`PlannerStatus` reply."""
+        return f"{self._p}planner/status"
+
+    def planner_plans(self) -> str:
+        """Every :class:`PlanReply` the planner node served, published as it answers."""
+        return f"{self._p}planner/plans"
+
     # -- per node -----------------------------------------------------------------------------
 
     def operating_state(self, node: str) -> str:
@@ -172,6 +185,10 @@ class Keys:
     def alive(self, node: str) -> str:
         """Liveliness token of ``node`` (no payload)."""
         return f"{self._p}alive/{check_node_name(node)}"
+
+    def replay_control(self, node: str) -> str:
+        """Commands to the replay node ``node`` (:class:`ReplayControl`)."""
+        return f"{self._p}replay/{check_node_name(node)}"
 
     # -- wildcards ----------------------------------------------------------------------------
 
@@ -248,7 +265,8 @@ class Keys:
         return None
 
     def reply_type(self, key: str) -> type[Message] | None:
-        """Reply message class of a queryable ``key`` (``planner/plan``, ``planner/select``)."""
+        """Reply message class of a queryable ``key`` (``planner/plan``, ``planner/select``,
+        ``planner/status``)."""
         rest = self.relative(key)
         return _REPLY_TYPES.get(rest) if rest is not None else None
 
@@ -263,13 +281,16 @@ _FIXED_TYPES: dict[str, type[Message]] = {
     "session/event": SessionEvent,
     "planner/plan": PlanRequest,
     "planner/select": PlannerSelect,
+    "planner/plans": PlanReply,
 }
 _PER_NODE_TYPES: dict[str, type[Message]] = {
     "stats": Stats,
     "fault": FaultEvent,
     "heartbeat": Heartbeat,
+    "replay": ReplayControl,
 }
 _REPLY_TYPES: dict[str, type[Message]] = {
     "planner/plan": PlanReply,
     "planner/select": Ack,
+    "planner/status": PlannerStatus,
 }

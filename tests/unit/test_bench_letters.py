@@ -24,7 +24,7 @@ def test_dtw_lwr_beats_the_baselines_on_two_letters(tmp_path: Path, letters_dir:
     assert "median" in proc.stdout and "speed probe" in proc.stdout
     report = json.loads(out.read_text())
     assert set(report["letters"]) == {"R", "U"}
-    assert report["speed_probe"]["weighted_sum_ms"] > 0
+    assert report["machine"]["speed_probe"]["numpy_sort_us"] > 0
     for letter, r in report["letters"].items():
         assert set(r) == {"dtw_lwr", "mean", "promp", "nearest"}
         ours = r["dtw_lwr"]["aligned"]

@@ -405,11 +405,12 @@ def test_demo_smoothing_lowers_the_plan_jerk_and_keeps_the_end_points() -> None:
 
     demos = generate_demonstrations("touch_and_return", n_demos=9, seed=0)
     train, held = demos[:-1], demos[-1]
-    raw = DTWLWRPlanner(demo_bandwidth=0.0).fit(train)
-    smooth = DTWLWRPlanner().fit(train)
+    raw = DTWLWRPlanner(demo_bandwidth=0.0, **EQ11).fit(train)  # the same kernel, no tuning
+    smooth = DTWLWRPlanner(**EQ11).fit(train)
     np.testing.assert_array_equal(raw.lwr_states_, raw.normalised_)
     np.testing.assert_allclose(smooth.lwr_states_[:, [0, -1]], smooth.normalised_[:, [0, -1]])
     raw_plan, smooth_plan = raw.plan(held.initial_condition), smooth.plan(held.initial_condition)
     assert jerk_norm(smooth_plan.states) < 0.5 * jerk_norm(raw_plan.states)
-    # smoothing removes tremor, not the motion: the two plans stay within a millimetre
-    assert np.abs(smooth_plan.states - raw_plan.states).max() < 1e-3
+    # smoothing removes tremor, not the motion: the two plans stay within two millimetres
+    # (the touch spans ~10 cm; the wider surgeon's tremor, amplified by eq. 11's weights)
+    assert np.abs(smooth_plan.states - raw_plan.states).max() < 2e-3

@@ -24,9 +24,11 @@ from runtime.bus.messages import (
     MessageError,
     OperatingState,
     PlannerSelect,
+    PlannerStatus,
     PlanReply,
     PlanRequest,
     RejectCounter,
+    ReplayControl,
     SessionEvent,
     Setpoint,
     SlaveState,
@@ -98,6 +100,19 @@ EXAMPLES: list[Message] = [
     FaultEvent(seq=11, stamp_ns=110, node="slave", code="collision", arm="left", detail="x"),
     OperatingState(seq=12, stamp_ns=120, node="slave", state="FAULT", detail="collision"),
     Heartbeat(seq=13, stamp_ns=130, node="planner", uptime_s=12.5, state="ENABLED"),
+    PlannerStatus(
+        seq=14,
+        stamp_ns=140,
+        node="planner",
+        planner="dtw_lwr",
+        params={"d": None, "n_steps": 200},
+        tasks=("touch_and_return",),
+        sources=("generated:sim",),
+        n_demos=(9,),
+        min_demo_duration_s=(2.96,),
+        coverage_radius=(0.024,),
+    ),
+    ReplayControl(seq=15, stamp_ns=150, command="step", count=3),
 ]
 
 
@@ -263,8 +278,8 @@ DECODE_ERRORS = [
     ("bad_length", _wire(POSE, orientation=[0.0, 0.0, 0.0, 1.0, 0.0]), "MasterPose.orientation"),
     ("bad_value", _wire(POSE, arm="middle"), "MasterPose.arm"),
     ("bad_value", _wire(POSE, seq=-1), "MasterPose.seq"),
-    ("bad_value", _wire(EXAMPLES[-1], state="ON"), "Heartbeat.state"),
-    ("bad_value", _wire(EXAMPLES[-1], node="a/b"), "Heartbeat.node"),
+    ("bad_value", _wire(EXAMPLES[13], state="ON"), "Heartbeat.state"),
+    ("bad_value", _wire(EXAMPLES[13], node="a/b"), "Heartbeat.node"),
     ("bad_value", _wire(EXAMPLES[3], event="party"), "SessionEvent.event"),
     ("bad_length", _wire(EXAMPLES[4], initial_condition=[]), "PlanRequest.initial_condition"),
     ("bad_value", _wire(EXAMPLES[4], n_steps=1), "PlanRequest.n_steps"),
@@ -293,7 +308,7 @@ def test_every_reason_is_tested() -> None:
 
 def test_wrong_kind_names_both_kinds() -> None:
     with pytest.raises(MessageError) as exc:
-        decode(encode(EXAMPLES[-1]), MasterPose)
+        decode(encode(EXAMPLES[13]), MasterPose)
     assert exc.value.reason == "wrong_kind"
     assert "heartbeat" in str(exc.value) and "master_pose" in str(exc.value)
 
@@ -526,6 +541,7 @@ def test_protocol_doc_lists_every_key() -> None:
         k.fault("NODE"),
         k.heartbeat("NODE"),
         k.alive("NODE"),
+        k.replay_control("NODE"),
     ]
     for key in builders:
         pattern = key.replace("PREFIX", "{prefix}").replace("NODE", "{node}")
@@ -575,11 +591,14 @@ def test_message_error_pickles_and_numpy_scalars_are_accepted() -> None:
     assert exc.value.field == "PlannerSelect.params['d']"
 
 
-def test_benchmark_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_benchmark_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     import importlib.util
     import json
 
     path = Path(__file__).resolve().parents[2] / "tools" / "bench_messages.py"
+    monkeypatch.syspath_prepend(str(path.parent))  # its benchlib, as when run as a script
     spec = importlib.util.spec_from_file_location("bench_messages", path)
     assert spec is not None and spec.loader is not None
     bench = importlib.util.module_from_spec(spec)
