@@ -2,7 +2,10 @@
 
 - planning latency: ``plan`` on a fitted planner (8 demonstrations; N = 200 and 1000 steps;
   D = 3 and 6), median and 99th percentile over ``--calls`` calls, from initial conditions
-  inside the training cloud;
+  inside the training cloud; beside it, in the same run and interleaved call by call, a
+  plain weighted sum of the same time-normalised demonstrations (``w @ Y``, the least any
+  planner of this kind must do), and the ratio of the two medians (robust on a shared
+  machine: aim at most 3);
 - learning time: ``fit`` on 9 demonstrations of 1000 samples (median of ``--repeat``);
 - DTW of two 1000-sample sequences (D = 3 and D = 1): :func:`plugins.dtw_lwr.dtw` (eq. 6,
   cost + path) beside dtaidistance's C DTW on the same data, and the ratio ours / theirs.
@@ -33,7 +36,8 @@ from benchlib import Column, Report, add_json_argument
 from plugins.dtw_lwr import DTWLWRPlanner, dtw
 from runtime.planning import Demonstration
 
-PLAN_TARGET_MS = 1.0
+PLAN_TARGET_MS = 0.1  # at N = 1000, D = 6, M = 8
+PLAN_TARGET_RATIO = 3.0  # plan median / plain weighted sum median
 FIT_TARGET_S = 1.0
 DTW_TARGET_RATIO = 2.0
 
@@ -83,15 +87,21 @@ def bench_plan(n_steps: int, n_dims: int, n_demos: int, calls: int, seed: int) -
         ics.mean(axis=0) + 0.5 * (ics[rng.integers(len(ics))] - ics.mean(axis=0))
         for _ in range(min(calls, 64))
     ]
+    flat = planner.lwr_states_.reshape(planner.lwr_states_.shape[0], -1)
+    weights = np.full(flat.shape[0], 1.0 / flat.shape[0])
     for q in queries[:8]:  # warm-up
         planner.plan(q)
-    times = []
+        weights @ flat
+    times, sums = [], []
     for i in range(calls):
         q = queries[i % len(queries)]
         start = time.perf_counter()
         planner.plan(q)
-        times.append(time.perf_counter() - start)
-    ms = np.array(times) * 1e3
+        mid = time.perf_counter()
+        weights @ flat
+        sums.append(time.perf_counter() - mid)
+        times.append(mid - start)
+    ms, sum_ms = np.array(times) * 1e3, np.array(sums) * 1e3
     return {
         "n_steps": n_steps,
         "n_dims": n_dims,
@@ -100,7 +110,10 @@ def bench_plan(n_steps: int, n_dims: int, n_demos: int, calls: int, seed: int) -
         "median_ms": float(np.median(ms)),
         "p99_ms": float(np.percentile(ms, 99)),
         "max_ms": float(ms.max()),
+        "weighted_sum_median_ms": float(np.median(sum_ms)),
+        "ratio_to_weighted_sum": float(np.median(ms) / np.median(sum_ms)),
         "target_ms": PLAN_TARGET_MS,
+        "target_ratio": PLAN_TARGET_RATIO,
     }
 
 
@@ -118,6 +131,8 @@ def bench_fit(
         "n_steps": planner.n_steps,
         "n_iter": planner.n_iter_,
         "converged": planner.converged_,
+        "d": planner.d_,
+        "reg": planner.reg_,
         "median_s": float(np.median(times)),
         "max_s": float(max(times)),
         "target_s": FIT_TARGET_S,
@@ -186,6 +201,8 @@ PLAN_COLUMNS = [
     Column("calls"),
     Column("median ms", "median_ms", "{:.4f}"),
     Column("p99 ms", "p99_ms", "{:.4f}"),
+    Column("w@Y ms", "weighted_sum_median_ms", "{:.4f}"),
+    Column("ratio", "ratio_to_weighted_sum", "{:.2f}"),
 ]
 DTW_COLUMNS = [
     Column("dtw: n", "n_samples", align=">"),

@@ -67,7 +67,7 @@ def test_a_plan_is_the_planners_own_plan_with_the_facts_of_the_reply() -> None:
     assert back.ok and back.code == "" and back.task == LOOP2
     np.testing.assert_array_equal(back.trajectory.states, expected.states)
     assert back.trajectory.arms == ("right", "left") and back.trajectory.planner == "dtw_lwr"
-    assert back.params["d"] is None and back.min_demo_duration_s == result.min_demo_duration_s
+    assert back.params["d"] == "cv" and back.min_demo_duration_s == result.min_demo_duration_s
 
 
 @pytest.mark.parametrize(
