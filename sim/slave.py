@@ -27,7 +27,8 @@ start or the last reset. When one of them gets no setpoint for longer than ``wat
 (50 ms by default; 0 turns it off), the slave brings both arms to rest within their limits
 (:meth:`SlaveSim.rest`: hold the measured joints), publishes a ``watchdog`` FaultEvent, and goes
 to the CRTK operating state ``FAULT`` (in every SlaveState, in the heartbeat and on
-``{prefix}/{node}/operating_state``). In FAULT, setpoints are received and counted
+``{prefix}/{node}/operating_state``, where the node also publishes ``ENABLED`` when it is set
+up and ``DISABLED`` when it stops). In FAULT, setpoints are received and counted
 (``setpoints_ignored``) but not applied.
 
 It resumes only on an explicit reset: a :class:`~runtime.bus.messages.SessionEvent` with
@@ -50,7 +51,6 @@ import numpy as np
 from runtime.bus.messages import (
     ARMS,
     FaultEvent,
-    OperatingState,
     SessionEvent,
     Setpoint,
     SlaveState,
@@ -263,9 +263,6 @@ class SlaveNode(Node):
             else {}
         )
         self.fault_pub = self.publisher(k.fault(self.name), FaultEvent, congestion="block")
-        self.state_pub = self.publisher(
-            k.operating_state(self.name), OperatingState, congestion="block"
-        )
         self.watchdog = Watchdog(p.watchdog_s)
         self.limiter = FaultLimiter(p.fault_interval_s)
         self._sources = dict.fromkeys(ARMS, "hold")
@@ -384,5 +381,4 @@ class SlaveNode(Node):
                 )
 
     def _set_state(self, state: str, detail: str) -> None:
-        self.operating_state = state
-        self.state_pub.put(OperatingState(node=self.name, state=state, detail=detail))
+        self.set_operating_state(state, detail)

@@ -14,6 +14,7 @@ key                                       message             publisher -> subsc
 ``lfd/interpolator/move_cp``              TrajectoryMsg       planner/executive -> interpolator
 ``lfd/{node}/operating_state``            OperatingState      every node, on change
 ``lfd/session/event``                     SessionEvent        master/executive -> recorder
+``lfd/safety/estop``                      EmergencyStop       anyone -> interpolator, executive
 ``lfd/planner/plan``                      PlanRequest (query) -> PlanReply (reply)
 ``lfd/planner/select``                    PlannerSelect (query) -> Ack (reply)
 ``lfd/stats/{node}``                      Stats               every node, 1 Hz
@@ -33,6 +34,7 @@ import re
 from runtime.bus.messages import (
     ARMS,
     Ack,
+    EmergencyStop,
     FaultEvent,
     Heartbeat,
     MasterPose,
@@ -142,6 +144,10 @@ class Keys:
     def session_event(self) -> str:
         """Session and demonstration boundaries (:class:`SessionEvent`)."""
         return f"{self._p}session/event"
+
+    def estop(self) -> str:
+        """Emergency stop of every arm (:class:`EmergencyStop`); a ``reset`` event clears it."""
+        return f"{self._p}safety/estop"
 
     def planner_plan(self) -> str:
         """Queryable: :class:`PlanRequest` payload, :class:`PlanReply` reply."""
@@ -261,6 +267,7 @@ _SLAVE_TYPES: dict[str, type[Message]] = {
 _FIXED_TYPES: dict[str, type[Message]] = {
     "interpolator/move_cp": TrajectoryMsg,
     "session/event": SessionEvent,
+    "safety/estop": EmergencyStop,
     "planner/plan": PlanRequest,
     "planner/select": PlannerSelect,
 }

@@ -1128,3 +1128,28 @@ class RejectCounter:
         """Rejections so far."""
         with self._lock:
             return sum(self._counts.values())
+
+
+# --------------------------------------------------------------------------------------------
+# Autonomous execution: the emergency stop (added with the executive; docs/protocol.md)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class EmergencyStop(Message):
+    """Stop every arm now, jerk-limited; nothing moves again until a ``reset`` SessionEvent.
+
+    Published on ``{prefix}/safety/estop`` by ``lfd estop``, ``lfd run`` (its terminal key and
+    Ctrl-C) and the executive (on a FaultEvent of the slave or the interpolator).
+
+    Parameters
+    ----------
+    source : str
+        Who asked for it (a node name, ``lfd-estop``, ``lfd-run``): a node name.
+    reason : str
+        Why (free text).
+    """
+
+    KIND: ClassVar[str] = "estop"
+    source: str = _spec(_check_name)
+    reason: str = _spec(_check_str, "")

@@ -94,6 +94,7 @@ from runtime.bus.messages import (
     Heartbeat,
     Message,
     MessageError,
+    OperatingState,
     RejectCounter,
     Stats,
     decode,
@@ -758,6 +759,8 @@ class Node:
         self.rejects = RejectCounter(logger=self.log)
         self.session: zenoh.Session | None = None
         self.operating_state = "ENABLED"
+        self._is_busy = False
+        self._state_sent = False
         self.stop_reason = ""
         self._counters: dict[str, int] = {}
         self._counter_lock = threading.Lock()
@@ -934,6 +937,22 @@ class Node:
             self.stop_reason = reason
         self.stopping.set()
 
+    def set_operating_state(self, state: str, detail: str = "", *, is_busy: bool = False) -> None:
+        """Set the CRTK operating state; publish it on ``{prefix}/{node}/operating_state``
+        when it (or ``is_busy``) changed. Thread-safe.
+
+        The base publishes ``ENABLED`` once the node is set up and ``DISABLED`` when it stops.
+        """
+        if state not in OPERATING_STATES:
+            raise ValueError(f"operating state: expected one of {OPERATING_STATES}, got {state!r}")
+        with self._counter_lock:
+            changed = (state, is_busy) != (self.operating_state, self._is_busy)
+            self.operating_state, self._is_busy = state, is_busy
+        pub = getattr(self, "_state_pub", None)
+        if pub is not None and (changed or not self._state_sent):
+            self._state_sent = True
+            pub.put(OperatingState(node=self.name, state=state, is_busy=is_busy, detail=detail))
+
     # ----------------------------------------------------------------- lifecycle
 
     def main(self) -> int:
@@ -966,6 +985,9 @@ class Node:
         session = self._require_session()
         self._hb_pub = self.publisher(self.keys.heartbeat(self.name), Heartbeat)
         self._stats_pub = self.publisher(self.keys.stats(self.name), Stats)
+        self._state_pub = self.publisher(
+            self.keys.operating_state(self.name), OperatingState, congestion="block"
+        )
         self.log.info(
             "starting %s (zid %s, prefix %s)",
             self.kind or type(self).__name__,
@@ -973,6 +995,8 @@ class Node:
             self.keys.prefix,
         )
         self.setup()
+        if not self._state_sent:
+            self.set_operating_state(self.operating_state, "set up")
         self._token = session.liveliness().declare_token(self.keys.alive(self.name))
         self._heartbeat_thread = threading.Thread(
             target=self._heartbeat_loop, name=f"{self.name}-heartbeat", daemon=True
@@ -993,7 +1017,7 @@ class Node:
             self.log.exception("teardown failed")
             code = 1
         if hasattr(self, "_stats_pub"):
-            self.operating_state = "DISABLED"
+            self.set_operating_state("DISABLED", f"stopped ({self.stop_reason or 'done'})")
             self._publish_status()
         self._undeclare_all()
         return code

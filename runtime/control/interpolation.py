@@ -592,6 +592,11 @@ class ArmInterpolator:
         self._activate([float(c) for c in x[0]])
         return "ok"
 
+    @property
+    def on_trajectory(self) -> bool:
+        """True while the arm follows a trajectory it has not finished (set_trajectory)."""
+        return self._traj is not None
+
     def mark_stale(self) -> None:
         """Stop following the input (stale stream, clutch pressed, trajectory aborted).
 
@@ -994,6 +999,32 @@ class Interpolator:
         """:meth:`ArmInterpolator.mark_stale` of ``arm`` (every arm when None)."""
         for interp in self.arms.values() if arm is None else (self[arm],):
             interp.mark_stale()
+
+    @property
+    def busy(self) -> bool:
+        """True while any arm follows a trajectory it has not finished."""
+        return any(interp.on_trajectory for interp in self.arms.values())
+
+    @property
+    def at_rest(self) -> bool:
+        """True when no arm is tracking or stopping (each is idle or holding)."""
+        return all(interp.state in ("idle", "holding") for interp in self.arms.values())
+
+    def emergency_stop(self, brake: Limits) -> None:
+        """Brake every arm to rest now with the (larger) limits ``brake``, jerk-limited.
+
+        Each tracking arm goes to ``stopping`` (Ruckig's velocity interface from its current
+        state, so the setpoint does not jump) and then ``holding``. The brake limits stay in
+        force until :meth:`release`.
+        """
+        for interp in self.arms.values():
+            interp.set_limits(brake)
+            interp.mark_stale()
+
+    def release(self, limits: Limits) -> None:
+        """After an emergency stop: the normal ``limits`` again (the arms keep holding)."""
+        for interp in self.arms.values():
+            interp.set_limits(limits)
 
     def tick(self, now_s: float, steps: int = 1) -> dict[str, SetpointState | None]:
         """One tick of every arm (see :meth:`ArmInterpolator.tick`): ``{arm: setpoint|None}``."""

@@ -61,8 +61,10 @@ import numpy as np
 
 from runtime.bus.messages import (
     ARMS,
+    EmergencyStop,
     FaultEvent,
     MasterPose,
+    SessionEvent,
     Setpoint,
     SlaveState,
     TrajectoryMsg,
@@ -80,6 +82,8 @@ from runtime.control.loop import LoopParams
 
 MEASURED_MAX_AGE_S = 1.0
 """A measured slave tip older than this is not used as the start of the first setpoint."""
+IGNORED_LOG_S = 5.0
+"""Inputs ignored (move_cp in teleop mode, anything while stopped) are logged this seldom."""
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,13 @@ class InterpolatorParams(LoopParams):
         default=1.0,
         metadata={"min": 0.0, "help": "shortest time between two FaultEvents of one arm and code"},
     )
+    estop_acceleration: float = field(
+        default=10.0,
+        metadata={"min": 1e-6, "help": "acceleration limit of an emergency stop (m/s^2)"},
+    )
+    estop_jerk: float = field(
+        default=1000.0, metadata={"min": 1e-6, "help": "jerk limit of an emergency stop (m/s^3)"}
+    )
     max_catch_up_ticks: int = field(
         default=100,
         metadata={
@@ -164,9 +175,16 @@ class InterpolatorParams(LoopParams):
         """The Ruckig limits."""
         return Limits(self.max_velocity, self.max_acceleration, self.max_jerk)
 
+    def brake_limits(self) -> Limits:
+        """The limits of an emergency stop (the speed limit, the estop acceleration and jerk)."""
+        return Limits(self.max_velocity, self.estop_acceleration, self.estop_jerk)
+
     def workspace(self) -> Workspace:
         """The workspace box (raises ValueError naming the axis when min >= max)."""
         return Workspace(self.workspace_min, self.workspace_max)
+
+
+_COUNTER = {"stopped": "ignored_while_stopped", "move_cp": "move_cp_ignored"}
 
 
 class InterpolatorNode(Node):
@@ -198,12 +216,20 @@ class InterpolatorNode(Node):
         self.fault_pub = self.publisher(k.fault(self.name), FaultEvent, congestion="block")
         self.poses: dict[str, Inbox[MasterPose]] = {}
         self.trajectories: Inbox[TrajectoryMsg] | None = None
+        self.ignored_moves: Inbox[TrajectoryMsg] | None = None
         if p.mode == "teleop":
             self.poses = {
                 arm: self.subscribe(k.master_measured_cp(arm), MasterPose) for arm in p.arms
             }
+            self.ignored_moves = self.subscribe(k.interpolator_move_cp(), TrajectoryMsg, "fifo")
         else:
             self.trajectories = self.subscribe(k.interpolator_move_cp(), TrajectoryMsg)
+        self.estops = self.subscribe(k.estop(), EmergencyStop, "fifo")
+        self.events = self.subscribe(k.session_event(), SessionEvent, "fifo")
+        self.estopped = False
+        self._busy = False
+        self._motion: tuple[float, str] | None = None  # start time, description
+        self._next_log: dict[str, float] = {}
         self.measured: dict[str, Inbox[SlaveState]] = {}
         if p.start_from_measured:
             self.measured = {
@@ -239,11 +265,16 @@ class InterpolatorNode(Node):
         Reads the inputs, advances the core (:meth:`Interpolator.tick`), publishes the
         setpoints and the faults due.
         """
-        if self.poses:
+        self._read_safety(now_s)
+        if self.estopped:
+            self._drop_inputs(now_s)
+        elif self.poses:
             self._read_poses()
+            self._drop_moves(now_s)
         elif self.trajectories is not None:
             self._read_trajectory(now_s)
         states = self.core.tick(now_s, steps)
+        self._report_motion(now_s)
         for arm, sp in states.items():
             if sp is None:
                 continue
@@ -269,6 +300,74 @@ class InterpolatorNode(Node):
                 )
             )
         return states
+
+    # ------------------------------------------------------------------------------ safety
+
+    def _read_safety(self, now_s: float) -> None:
+        """Emergency stops brake every arm; a ``reset`` SessionEvent lets them move again."""
+        for estop in self.estops.drain():
+            self.count("estops")
+            if self.estopped:
+                continue
+            self.estopped = True
+            self.core.emergency_stop(self.params.brake_limits())
+            self.log.warning("EMERGENCY STOP from %s: %s", estop.source, estop.reason or "-")
+            self._motion = None
+            self._busy = False
+            self.set_operating_state(
+                "FAULT", f"emergency stop from {estop.source}: {estop.reason}", is_busy=False
+            )
+        for event in self.events.drain():
+            if event.event != "reset" or not self.estopped:
+                continue
+            self.estopped = False
+            self.core.release(self.params.limits())
+            self.count("resets")
+            self.log.info("reset: the arms may move again (%s)", event.detail or "no detail")
+            self.set_operating_state("ENABLED", f"reset: {event.detail}".rstrip(": "))
+
+    def _drop_inputs(self, now_s: float) -> None:
+        """While stopped: every pose and trajectory is dropped (counted, logged seldom)."""
+        inboxes: list[Inbox] = [*self.poses.values()]
+        for inbox in (self.trajectories, self.ignored_moves):
+            if inbox is not None:
+                inboxes.append(inbox)
+        n = sum(1 for inbox in inboxes if inbox.take() is not None)
+        if n:
+            self.count("ignored_while_stopped", n)
+            self._log_seldom("stopped", now_s, "emergency stop: input ignored until a reset")
+
+    def _drop_moves(self, now_s: float) -> None:
+        """Teleop mode: a trajectory on move_cp is not executed (counted, logged seldom)."""
+        assert self.ignored_moves is not None
+        n = len(self.ignored_moves.drain())
+        if n:
+            self.count("move_cp_ignored", n)
+            self._log_seldom(
+                "move_cp",
+                now_s,
+                "trajectory on move_cp ignored: mode is 'teleop' (set mode = 'trajectory')",
+            )
+
+    def _log_seldom(self, what: str, now_s: float, text: str) -> None:
+        if now_s >= self._next_log.get(what, -1.0):
+            self._next_log[what] = now_s + IGNORED_LOG_S
+            self.log.warning("%s (%s so far)", text, self.counters().get(_COUNTER[what], 0))
+
+    def _report_motion(self, now_s: float) -> None:
+        """OperatingState with ``is_busy`` when a trajectory starts and when it has finished."""
+        busy = self.core.busy
+        if busy == self._busy:
+            return
+        self._busy = busy
+        if busy:
+            what = self._motion[1] if self._motion else "trajectory"
+            self.set_operating_state("ENABLED", f"{what} started", is_busy=True)
+            return
+        took = now_s - self._motion[0] if self._motion else 0.0
+        self.count("trajectories_finished")
+        self.log.info("trajectory finished after %.3f s", took)
+        self.set_operating_state("ENABLED", f"trajectory finished after {took:.3f} s")
 
     # ------------------------------------------------------------------------------ inputs
 
@@ -305,6 +404,11 @@ class InterpolatorNode(Node):
             self._start_from_measured(arm)
         states = np.asarray(msg.states)[:, columns]
         statuses = self.core.set_trajectory(msg.times, states, [arm for _, arm in mine], now_s)
+        if self.core.busy:
+            what = f"trajectory of {msg.n_steps} waypoints over {float(msg.times[-1]):.3f} s"
+            self._motion = (now_s, what)
+            if self._busy:  # a new trajectory replaces the running one: say so
+                self.set_operating_state("ENABLED", f"{what} started (replaces)", is_busy=True)
         self.log.info(
             "trajectory of %d waypoints over %.2f s from %s: %s",
             msg.n_steps, float(msg.times[-1]), msg.planner or "?", statuses,

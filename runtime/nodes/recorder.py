@@ -23,7 +23,11 @@ Files
   initial condition in the ``lfd.session`` metadata, and the event itself as the first
   message; ``demo_end`` is written last and closes the file (outcome ``completed``);
   ``demo_abort`` closes it with outcome ``aborted`` (the file is kept); a ``demo_start``
-  while a demonstration is open closes that one as ``interrupted``. Messages between two
+  while a demonstration is open closes that one as ``interrupted``. An autonomous execution
+  is recorded the same way beside them: ``execute_start`` opens ``execution_pattern``
+  (default ``execution_{index:03d}.mcap``, metadata ``mode`` = ``execution``, which ``lfd
+  learn`` does not learn from), ``execute_end`` closes it with the outcome its ``detail``
+  JSON names (``completed`` or ``aborted``; ``completed`` when it names none). Messages between two
   demonstrations are not written (counted as ``recorder.skipped``): run a second recorder
   with ``split_on_events = false`` to keep everything too.
 - ``split_on_events = false``: one file ``out_dir/session_file`` for the whole run.
@@ -54,6 +58,7 @@ exit code 0.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -83,6 +88,10 @@ class RecorderParams:
     file_pattern: str = field(
         default="demo_{index:03d}.mcap",
         metadata={"help": "file name of a demonstration; fields {index} and {task}"},
+    )
+    execution_pattern: str = field(
+        default="execution_{index:03d}.mcap",
+        metadata={"help": "file name of an autonomous execution; fields {index} and {task}"},
     )
     session_file: str = field(
         default="session.mcap", metadata={"help": "file name when split_on_events is false"}
@@ -119,7 +128,7 @@ class RecorderParams:
                 zenoh.KeyExpr(f"p/{rel}")
             except zenoh.ZError:
                 raise ValueError(f"keys[{i}]: {key!r} is not a valid key expression") from None
-        for name in ("file_pattern", "session_file"):
+        for name in ("file_pattern", "execution_pattern", "session_file"):
             value = getattr(self, name)
             try:
                 formatted = value.format(**_PATTERN_FIELDS)
@@ -129,6 +138,19 @@ class RecorderParams:
                 ) from None
             if not formatted or "/" in formatted or formatted in (".", ".."):
                 raise ValueError(f"{name}: expected a plain file name, got {value!r}")
+
+
+def _outcome(event: SessionEvent) -> str:
+    """Outcome of the file an end event closes (``execute_end`` names it in its detail)."""
+    if event.event == "demo_end":
+        return "completed"
+    if event.event == "demo_abort":
+        return "aborted"
+    try:
+        named = json.loads(event.detail).get("outcome") if event.detail.startswith("{") else None
+    except (ValueError, AttributeError):
+        named = None
+    return "aborted" if named == "aborted" else "completed"
 
 
 class RecorderNode(Node):
@@ -264,13 +286,17 @@ class RecorderNode(Node):
                 self._close("interrupted", "a new demo_start arrived before demo_end")
             self._open_demo(event)
             return self._write_event(sample)
-        if event.event in ("demo_end", "demo_abort"):
+        if event.event == "execute_start":
+            if self.writer is not None:
+                self._close("interrupted", "a new execute_start arrived before the end")
+            self._open_demo(event, self.params.execution_pattern, "execution")
+            return self._write_event(sample)
+        if event.event in ("demo_end", "demo_abort", "execute_end"):
             if self.writer is None:
                 self.log.warning("%s without an open demonstration: ignored", event.event)
                 return 0
             written = self._write_event(sample)
-            outcome = "completed" if event.event == "demo_end" else "aborted"
-            self._close(outcome, event.detail)
+            self._close(_outcome(event), event.detail)
             return written
         return self._write_event(sample)
 
@@ -284,13 +310,15 @@ class RecorderNode(Node):
 
     # ----------------------------------------------------------------- files
 
-    def _open_demo(self, event: SessionEvent) -> None:
+    def _open_demo(
+        self, event: SessionEvent, pattern: str | None = None, mode: str = "demo"
+    ) -> None:
         index = event.demo_index if event.demo_index is not None else self.demos_started
         self.demos_started += 1
-        name = self.params.file_pattern.format(index=index, task=event.task or "task")
+        name = (pattern or self.params.file_pattern).format(index=index, task=event.task or "task")
         self._open(
             name,
-            mode="demo",
+            mode=mode,
             task=event.task,
             demo_index=event.demo_index if event.demo_index is not None else index,
             initial_condition=event.initial_condition,

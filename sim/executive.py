@@ -1,0 +1,503 @@
+"""The executive node (kind ``executive``): autonomous execution of a learned task.
+
+For each initial condition of ``initial_conditions``, one execution (the paper's Sec. IV-B):
+
+1. **place**: both tips move to the start (right tip at ``right_start``, left tip at
+   ``right_start + ic``, eq. 12) along the master emulator's collision-free minimum-jerk route
+   (:func:`sim.execution.placement_trajectory`), sent as a TrajectoryMsg on
+   ``{prefix}/interpolator/move_cp``; the executive waits for the interpolator's end of motion
+   (its OperatingState ``is_busy`` back to false) and for the slave's measured tips within
+   ``placement_tolerance`` of the start;
+2. **plan**: a PlanRequest on ``{prefix}/planner/plan`` with the *measured* initial condition
+   (measured left tip minus measured right tip, eq. 12);
+3. **execute**: the plan retimed by :func:`sim.execution.time_scale` so that it lasts at most
+   ``completion_ratio`` (80 %) of the shortest demonstration, within the interpolator's limits;
+   SessionEvent ``execute_start``, the TrajectoryMsg, then the wait for the end of motion;
+   SessionEvent ``execute_end`` with the outcome (``detail`` JSON: ``outcome`` ``completed``
+   or ``aborted``, the judged metrics);
+4. **judge** on the slave's measured tips (:func:`sim.execution.judge`).
+
+Safety: any FaultEvent of a node of ``fault_nodes`` (the slave, the interpolator) makes the
+executive publish an EmergencyStop on ``{prefix}/safety/estop`` (the interpolator brakes both
+arms to rest, jerk-limited, and holds them until a ``reset``); an EmergencyStop from anyone
+(``lfd estop``, ``lfd run``'s key or Ctrl-C) ends the running execution as ``aborted`` and
+the executive runs no further execution. When every execution is done the results are written
+to ``results_file`` (JSON, under the system's output folder) and the node stops itself
+(exit 0), which ends the launch.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from runtime.bus.messages import (
+    ARMS,
+    EmergencyStop,
+    FaultEvent,
+    MessageError,
+    OperatingState,
+    PlanReply,
+    PlanRequest,
+    SessionEvent,
+    SlaveState,
+    TrajectoryMsg,
+    decode,
+    encode,
+)
+from runtime.bus.node import Node
+from runtime.control.interpolation import Limits
+from sim.execution import ScaledPlan, judge, placement_trajectory, start_tips, time_scale
+from sim.tasks import TASKS, check_task
+
+__all__ = ["ExecutiveNode", "ExecutiveParams", "shortest_demo_from_reply"]
+
+POLL_S = 0.002
+SHORTEST_KEYS = ("shortest_demo_s", "min_demo_duration_s", "shortest_demonstration_s")
+"""Where a plan reply may carry the shortest demonstration's duration (field or diagnostic)."""
+
+
+@dataclass(frozen=True)
+class ExecutiveParams:
+    """Parameters of :class:`ExecutiveNode`."""
+
+    task: str = field(
+        default="touch_and_return", metadata={"choices": list(TASKS), "help": "task to execute"}
+    )
+    initial_conditions: list[tuple[float, float, float]] = field(
+        default_factory=list,
+        metadata={"help": "initial conditions (left tip minus right tip, m), one execution each"},
+    )
+    right_start: tuple[float, float, float] | None = field(
+        default=None, metadata={"help": "right tip at the start (m); default the nominal one"}
+    )
+    planner: str | None = field(
+        default=None, metadata={"help": "planner that must answer (default: the one served)"}
+    )
+    shortest_demo_s: float = field(
+        default=0.0,
+        metadata={"min": 0.0, "help": "shortest demonstration (s); 0 = from the plan reply"},
+    )
+    completion_ratio: float = field(
+        default=0.8,
+        metadata={"min": 0.05, "max": 10.0, "help": "completion time / shortest demonstration"},
+    )
+    time_margin_s: float = field(
+        default=0.1, metadata={"min": 0.0, "help": "kept below the completion target (s)"}
+    )
+    max_velocity: float = field(
+        default=0.25, metadata={"min": 1e-6, "help": "the interpolator's velocity limit (m/s)"}
+    )
+    max_acceleration: float = field(
+        default=2.5, metadata={"min": 1e-6, "help": "the interpolator's acceleration limit"}
+    )
+    max_jerk: float = field(
+        default=50.0, metadata={"min": 1e-6, "help": "the interpolator's jerk limit (m/s^3)"}
+    )
+    limit_fraction: float = field(
+        default=0.9, metadata={"min": 0.01, "max": 1.0, "help": "share of each limit used"}
+    )
+    sample_hz: float = field(
+        default=100.0, metadata={"min": 1.0, "help": "waypoint rate of the trajectories (Hz)"}
+    )
+    placement_s: float = field(
+        default=0.5, metadata={"min": 0.01, "help": "shortest duration of a placement leg (s)"}
+    )
+    placement_speed: float = field(
+        default=0.12, metadata={"min": 0.001, "help": "peak tip speed while placing (m/s)"}
+    )
+    placement_clearance: float = field(
+        default=0.002, metadata={"min": 0.0, "help": "shaft clearance kept while placing (m)"}
+    )
+    placement_tolerance: float = field(
+        default=0.002, metadata={"min": 1e-6, "help": "measured tips within this of the start"}
+    )
+    placement_timeout_s: float = field(
+        default=5.0, metadata={"min": 0.1, "help": "wait for the tips at the start (s)"}
+    )
+    plan_timeout_s: float = field(
+        default=10.0, metadata={"min": 0.1, "help": "wait for the plan reply (s)"}
+    )
+    motion_timeout_s: float = field(
+        default=5.0, metadata={"min": 0.1, "help": "wait beyond a motion's duration (s)"}
+    )
+    settle_s: float = field(
+        default=0.2, metadata={"min": 0.0, "help": "measured after the end of motion (s)"}
+    )
+    start_delay_s: float = field(
+        default=0.5, metadata={"min": 0.0, "help": "wait before the first execution (s)"}
+    )
+    pause_s: float = field(
+        default=0.2, metadata={"min": 0.0, "help": "wait between executions (s)"}
+    )
+    fault_nodes: list[str] = field(
+        default_factory=lambda: ["slave", "interpolator"],
+        metadata={"help": "a FaultEvent of these nodes stops everything"},
+    )
+    interpolator_node: str = field(
+        default="interpolator", metadata={"help": "node name of the interpolator"}
+    )
+    results_file: str = field(
+        default="executions.json", metadata={"help": "results (JSON) under the system output"}
+    )
+
+    def __post_init__(self) -> None:
+        check_task(self.task)
+        for i, ic in enumerate(self.initial_conditions):
+            try:
+                start_tips(self.task, ic, self.right_start)
+            except ValueError as exc:
+                raise ValueError(f"initial_conditions[{i}]: {exc}") from None
+
+    def limits(self) -> Limits:
+        """The interpolator's limits as the executive assumes them."""
+        return Limits(self.max_velocity, self.max_acceleration, self.max_jerk)
+
+
+def shortest_demo_from_reply(reply: PlanReply) -> float | None:
+    """The shortest demonstration (s) a plan reply carries, as a field or a diagnostic."""
+    for key in SHORTEST_KEYS:
+        value = getattr(reply, key, None)
+        if value is None and reply.trajectory is not None:
+            value = reply.trajectory.diagnostics.get(key)
+        if isinstance(value, int | float) and value > 0:
+            return float(value)
+    return None
+
+
+class Halted(RuntimeError):
+    """The execution was stopped (emergency stop or fault)."""
+
+
+@dataclass
+class _Motion:
+    """The interpolator's report of one motion."""
+
+    started_ns: int | None = None
+    finished_ns: int | None = None
+
+
+class ExecutiveNode(Node):
+    """Performs autonomous executions: place, plan, retime, execute, judge."""
+
+    kind: ClassVar[str] = "executive"
+    Params: ClassVar[type] = ExecutiveParams
+    params: ExecutiveParams
+
+    def setup(self) -> None:
+        """Declare the publishers (trajectories, events, estop) and the subscriptions."""
+        k, p = self.keys, self.params
+        self.move_pub = self.publisher(k.interpolator_move_cp(), TrajectoryMsg, congestion="block")
+        self.event_pub = self.publisher(k.session_event(), SessionEvent, congestion="block")
+        self.estop_pub = self.publisher(k.estop(), EmergencyStop, congestion="block")
+        self.measured = {
+            arm: self.subscribe(k.slave_measured_cp(arm), SlaveState, "fifo") for arm in ARMS
+        }
+        self.interp_state = self.subscribe(
+            k.operating_state(p.interpolator_node), OperatingState, "fifo"
+        )
+        self.estops = self.subscribe(k.estop(), EmergencyStop, "fifo")
+        self.faults = self.subscribe(k.fault_all(), FaultEvent, "fifo")
+        self.latest: dict[str, np.ndarray] = {}
+        self.track: dict[str, list[tuple[int, tuple[float, ...]]]] | None = None
+        self.motion: _Motion | None = None
+        self.halted: str | None = None
+        self.results: list[dict[str, Any]] = []
+        self.log.info(
+            "executive: %d execution(s) of %s, completion %.0f %% of the shortest demonstration",
+            len(p.initial_conditions), p.task, 100 * p.completion_ratio,
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ main sequence
+
+    def run(self) -> None:
+        """Every execution in turn; then write the results and stop the node."""
+        p = self.params
+        self._sleep(p.start_delay_s)
+        self._wait(lambda: len(self.latest) == 2, 5.0, "no measured state from the slave")
+        n = len(p.initial_conditions)
+        for index, ic in enumerate(p.initial_conditions):
+            if self.stopping.is_set():
+                break
+            if self.halted is not None:
+                self.results.append(_not_run(index, ic, self.halted))
+                continue
+            self.log.info("execution %d/%d: ic %s m", index + 1, n, np.round(ic, 4).tolist())
+            result = self._execute(index, np.asarray(ic, dtype=float))
+            self.results.append(result)
+            self.log.info(
+                "execution %d/%d %s: success %s, completion %s, deviation mean %.2f mm",
+                index + 1, n, result["outcome"], result.get("success"),
+                _ratio_text(result.get("completion_ratio")),
+                1e3 * (result.get("deviation_mean_m") or 0.0),
+            )  # fmt: skip
+            self._write_results()
+            self._sleep(p.pause_s)
+        self._write_results()
+        self.request_stop("executions complete")
+
+    def _execute(self, index: int, ic: np.ndarray) -> dict[str, Any]:
+        p = self.params
+        base: dict[str, Any] = {"index": index, "task": p.task, "requested_ic": ic.tolist()}
+        try:
+            self._place(start_tips(p.task, ic, p.right_start))
+            measured_ic = self.latest["left"] - self.latest["right"]
+            reply = self._plan(measured_ic)
+        except Halted as exc:
+            return {**base, "outcome": "not_run", "error": str(exc)}
+        except RuntimeError as exc:
+            self.log.error("execution %d: %s", index, exc)
+            return {**base, "outcome": "failed", "error": str(exc)}
+        assert reply.trajectory is not None
+        return {**base, **self._perform(index, measured_ic, reply)}
+
+    # ------------------------------------------------------------------ steps
+
+    def _place(self, goal: tuple[np.ndarray, np.ndarray]) -> None:
+        p = self.params
+        here = (self.latest["right"], self.latest["left"])
+        times, states, path = placement_trajectory(
+            here,
+            goal,
+            min_duration=p.placement_s,
+            max_speed=p.placement_speed,
+            clearance=p.placement_clearance,
+            sample_hz=p.sample_hz,
+        )
+        self.log.info(
+            "placing: route %s, %.2f s, shaft clearance %.1f mm",
+            path.route, path.duration, 1e3 * path.min_clearance,
+        )  # fmt: skip
+        self._run_motion(TrajectoryMsg(times=times, states=states, arms=ARMS, planner="placement"))
+
+        def arrived() -> bool:
+            error = max(np.linalg.norm(self.latest[a] - g) for a, g in zip(ARMS, goal, strict=True))
+            return bool(error <= p.placement_tolerance)
+
+        self._wait(arrived, p.placement_timeout_s, "the tips did not reach the start")
+
+    def _plan(self, ic: np.ndarray) -> PlanReply:
+        p = self.params
+        request = PlanRequest(
+            request_id=f"{self.name}-{uuid.uuid4().hex[:8]}",
+            initial_condition=tuple(float(x) for x in ic),
+            planner=p.planner,
+        )
+        session = self._require_session()
+        errors: list[str] = []
+        for reply in session.get(
+            self.keys.planner_plan(), payload=encode(request), timeout=p.plan_timeout_s
+        ):
+            if reply.ok is None:
+                errors.append(reply.err.payload.to_string() if reply.err else "error reply")
+                continue
+            try:
+                answer = decode(reply.ok.payload.to_bytes(), PlanReply)
+            except MessageError as exc:
+                errors.append(f"undecodable reply: {exc}")
+                continue
+            if not answer.ok:
+                errors.append(answer.error)
+                continue
+            return answer
+        raise RuntimeError(
+            f"no plan from {self.keys.planner_plan()}: {'; '.join(errors) or 'no reply'}"
+        )
+
+    def _perform(self, index: int, ic: np.ndarray, reply: PlanReply) -> dict[str, Any]:
+        p = self.params
+        traj = reply.trajectory
+        assert traj is not None
+        shortest = p.shortest_demo_s or shortest_demo_from_reply(reply)
+        if not shortest:
+            raise RuntimeError(
+                "the shortest demonstration is unknown: set shortest_demo_s or serve a planner "
+                "whose replies carry it"
+            )
+        target = p.completion_ratio * shortest - p.time_margin_s
+        plan = time_scale(
+            traj.times,
+            traj.states,
+            max(target, 0.05),
+            p.limits(),
+            limit_fraction=p.limit_fraction,
+            sample_hz=p.sample_hz,
+        )
+        if plan.limited_by:
+            self.log.warning(
+                "the %s limit allows no less than %.2f s (target %.2f s): running as fast as "
+                "the limits allow", plan.limited_by, plan.duration, plan.target_duration,
+            )  # fmt: skip
+        facts = {
+            "planner": traj.planner,
+            "plan": plan.facts(),
+            "shortest_demo_s": shortest,
+            "completion_ratio_target": p.completion_ratio,
+            "arms": list(traj.arms),
+            "diagnostics": dict(traj.diagnostics),
+        }
+        self._event("execute_start", index, ic, facts)
+        self.track = {arm: [] for arm in ARMS}
+        outcome, error = "completed", ""
+        try:
+            msg = TrajectoryMsg(
+                times=plan.times,
+                states=plan.states,
+                arms=traj.arms,
+                planner=traj.planner,
+                diagnostics=dict(traj.diagnostics),
+            )
+            motion = self._run_motion(msg)
+            self._sleep(p.settle_s)
+        except Halted as exc:
+            outcome, error, motion = "aborted", str(exc), self.motion
+            self._sleep(max(p.settle_s, 0.3))  # the braking is recorded
+        track, self.track = self.track, None
+        result = self._judge(plan, traj.arms, track, motion, shortest)
+        result.update(outcome=outcome, error=error, planner=traj.planner, plan=plan.facts())
+        result["measured_ic"] = ic.tolist()
+        end = {"outcome": outcome, "error": error, **_scalars(result)}
+        self._event("execute_end", index, ic, end)
+        result["plan_times"] = plan.times.tolist()
+        result["plan_states"] = plan.states.tolist()
+        result["arms"] = list(traj.arms)
+        result["measured"] = {arm: [pos for _, pos in track[arm]] for arm in ARMS}
+        return result
+
+    def _judge(
+        self,
+        plan: ScaledPlan,
+        arms: tuple[str, ...],
+        track: dict[str, list[tuple[int, tuple[float, ...]]]],
+        motion: _Motion | None,
+        shortest: float,
+    ) -> dict[str, Any]:
+        completion = None
+        if motion and motion.started_ns is not None and motion.finished_ns is not None:
+            completion = (motion.finished_ns - motion.started_ns) / 1e9
+        right, left = _aligned(track)
+        if len(right) < 2:
+            return {"success": False, "error": "no measured state during the execution"}
+        return judge(
+            self.params.task, plan, arms, right, left, completion, shortest,
+            self.params.completion_ratio,
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ motion and waits
+
+    def _run_motion(self, msg: TrajectoryMsg) -> _Motion:
+        """Send a trajectory and wait for the interpolator's start and end of motion."""
+        self.motion = motion = _Motion()
+        self.move_pub.put(msg)
+        duration = float(msg.times[-1])
+        self._wait(lambda: motion.started_ns is not None, 2.0, "the interpolator did not start")
+        self._wait(
+            lambda: motion.finished_ns is not None,
+            duration + self.params.motion_timeout_s,
+            "the interpolator did not finish the motion",
+        )
+        return motion
+
+    def _wait(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._pump()
+            if self.halted is not None:
+                raise Halted(self.halted)
+            if done():
+                return
+            if self.stopping.is_set():
+                raise Halted(f"executive stopped ({self.stop_reason})")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{what} within {timeout_s:.1f} s")
+            time.sleep(POLL_S)
+
+    def _sleep(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not self.stopping.is_set():
+            self._pump()
+            time.sleep(POLL_S)
+
+    def _pump(self) -> None:
+        """Take every message that arrived: measured tips, motion reports, estops, faults."""
+        for arm, inbox in self.measured.items():
+            for state in inbox.drain():
+                self.latest[arm] = np.asarray(state.position)
+                if self.track is not None:
+                    self.track[arm].append((state.stamp_ns, state.position))
+        for report in self.interp_state.drain():
+            motion = self.motion
+            if motion is None:
+                continue
+            if report.is_busy and motion.started_ns is None:
+                motion.started_ns = report.stamp_ns
+            elif not report.is_busy and motion.started_ns is not None:
+                motion.finished_ns = motion.finished_ns or report.stamp_ns
+        for estop in self.estops.drain():
+            if self.halted is None:
+                self.halted = f"emergency stop from {estop.source}: {estop.reason}"
+                self.log.warning("%s", self.halted)
+        for fault in self.faults.drain():
+            if fault.node in self.params.fault_nodes and self.halted is None:
+                reason = f"fault {fault.code} of {fault.node}: {fault.detail}"
+                self.halted = reason
+                self.log.error("%s: emergency stop", reason)
+                self.estop_pub.put(EmergencyStop(source=self.name, reason=reason))
+
+    # ------------------------------------------------------------------ output
+
+    def _event(self, event: str, index: int, ic: np.ndarray, detail: dict[str, Any]) -> None:
+        self.event_pub.put(
+            SessionEvent(
+                event=event,
+                task=self.params.task,
+                demo_index=index,
+                initial_condition=tuple(float(x) for x in ic),
+                detail=json.dumps(detail),
+            )
+        )
+
+    def _write_results(self) -> None:
+        path = Path(self.context.output_dir) / self.params.results_file
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps({"task": self.params.task, "executions": self.results}))
+        tmp.replace(path)
+
+
+def _aligned(
+    track: dict[str, list[tuple[int, tuple[float, ...]]]],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Right and left measured tips on the right arm's stamps, (K, 3) each."""
+    right, left = track["right"], track["left"]
+    if len(right) < 2 or len(left) < 2:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    t_r = np.array([s for s, _ in right], dtype=float)
+    t_l = np.array([s for s, _ in left], dtype=float)
+    x_r = np.array([p for _, p in right])
+    x_l = np.array([p for _, p in left])
+    on_r = np.column_stack([np.interp(t_r, t_l, x_l[:, k]) for k in range(3)])
+    return x_r, on_r
+
+
+def _scalars(result: dict[str, Any]) -> dict[str, Any]:
+    keep = (
+        "success", "deviation_mean_m", "deviation_max_m", "completion_s", "completion_ratio",
+        "within_time", "min_distance_m", "shortest_demo_s",
+    )  # fmt: skip
+    return {k: result.get(k) for k in keep}
+
+
+def _not_run(index: int, ic: Any, reason: str) -> dict[str, Any]:
+    return {"index": index, "requested_ic": list(ic), "outcome": "not_run", "error": reason}
+
+
+def _ratio_text(ratio: float | None) -> str:
+    return "-" if ratio is None else f"{100 * ratio:.0f} % of the shortest demonstration"
