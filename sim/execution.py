@@ -8,8 +8,12 @@ The paper interpolated the planned trajectory with a cubic spline whose density 
 execution speed, chosen so that the autonomous completion time does not surpass 80 % of the
 shortest manual completion time. Here the planned positions ``x_i`` at the planner's times
 ``t_i`` are fitted with a cubic spline ``S(u)`` over the normalised time
-``u_i = (t_i - t_0) / (t_N - t_0)`` (natural end conditions: no acceleration imposed at the
-ends), and the motion is played as ``x(t) = S(t / T)`` for ``0 <= t <= T``. Uniform time
+``u_i = (t_i - t_0) / (t_N - t_0)``: a least-squares cubic B-spline with a knot every
+``knot_spacing_s`` of planned time (0.2 s: the motion of the task, up to a few Hz, is kept,
+the measurement noise and tremor that a plan learned from recordings carries are not; the
+largest distance between the spline and the plan is reported as ``fit_error_m``), or with
+``knot_spacing_s = 0`` the interpolating cubic spline with natural end conditions. The motion
+is played as ``x(t) = S(t / T)`` for ``0 <= t <= T``. Uniform time
 scaling divides the velocity by ``T``, the acceleration by ``T^2`` and the jerk by ``T^3``,
 so the shortest duration the limits allow is
 
@@ -52,7 +56,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import CubicSpline, make_lsq_spline
 
 from runtime.control.interpolation import Limits
 from sim.emulator import PlacementPath, plan_placement
@@ -106,6 +110,7 @@ class ScaledPlan:
     limit_duration: float
     limited_by: str | None
     peaks: dict[str, float] = field(default_factory=dict)
+    fit_error_m: float = 0.0
 
     def facts(self) -> dict[str, Any]:
         """JSON-able summary (no arrays)."""
@@ -116,6 +121,7 @@ class ScaledPlan:
             "limit_duration_s": self.limit_duration,
             "limited_by": self.limited_by,
             "peaks": dict(self.peaks),
+            "fit_error_m": self.fit_error_m,
             "n_samples": int(self.times.shape[0]),
         }
 
@@ -143,6 +149,7 @@ def time_scale(
     *,
     limit_fraction: float = 0.9,
     sample_hz: float = 100.0,
+    knot_spacing_s: float = 0.2,
 ) -> ScaledPlan:
     """Retime a plan to last ``target_duration`` if the limits allow it (module docstring).
 
@@ -160,6 +167,8 @@ def time_scale(
         Fraction of each limit the retimed plan may use, in (0, 1].
     sample_hz : float
         Rate of the returned samples.
+    knot_spacing_s : float
+        Planned time between two knots of the least-squares spline (s); 0 interpolates.
 
     Returns
     -------
@@ -171,7 +180,8 @@ def time_scale(
     if not 0 < limit_fraction <= 1:
         raise ValueError(f"time_scale: limit_fraction must be in (0, 1], got {limit_fraction!r}")
     u = (t - t[0]) / (t[-1] - t[0])
-    spline = CubicSpline(u, x, bc_type="natural")
+    spline = _spline(u, x, (t[-1] - t[0]) / knot_spacing_s if knot_spacing_s > 0 else 0.0)
+    fit_error = float(np.linalg.norm(spline(u) - x, axis=1).max())
     dense = np.linspace(0.0, 1.0, _DENSE)
     peak_u = [float(np.abs(spline(dense, k)).max()) for k in (1, 2, 3)]
     lim = (
@@ -202,7 +212,19 @@ def time_scale(
         limit_duration=limit_duration,
         limited_by=binding if limit_duration > target_duration else None,
         peaks=peaks,
+        fit_error_m=fit_error,
     )
+
+
+def _spline(u: np.ndarray, x: np.ndarray, n_pieces: float) -> Any:
+    """Least-squares cubic B-spline with ``n_pieces`` equal pieces over [0, 1] (at most one
+    per 4 samples); the interpolating natural cubic spline when that leaves fewer than 2."""
+    pieces = min(round(n_pieces), (len(u) - 1) // 4)
+    if pieces < 2:
+        return CubicSpline(u, x, bc_type="natural")
+    inner = np.linspace(0.0, 1.0, pieces + 1)[1:-1]
+    knots = np.r_[[0.0] * 4, inner, [1.0] * 4]
+    return make_lsq_spline(u, x, knots, k=3)
 
 
 def start_tips(

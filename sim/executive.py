@@ -107,6 +107,10 @@ class ExecutiveParams:
     sample_hz: float = field(
         default=100.0, metadata={"min": 1.0, "help": "waypoint rate of the trajectories (Hz)"}
     )
+    knot_spacing_s: float = field(
+        default=0.2,
+        metadata={"min": 0.0, "help": "planned time between spline knots (s); 0 interpolates"},
+    )
     placement_s: float = field(
         default=0.5, metadata={"min": 0.01, "help": "shortest duration of a placement leg (s)"}
     )
@@ -227,7 +231,7 @@ class ExecutiveNode(Node):
             if self.stopping.is_set():
                 break
             if self.halted is not None:
-                self.results.append(_not_run(index, ic, self.halted))
+                self.results.append(_not_run(index, p.task, ic, self.halted))
                 continue
             self.log.info("execution %d/%d: ic %s m", index + 1, n, np.round(ic, 4).tolist())
             result = self._execute(index, np.asarray(ic, dtype=float))
@@ -329,6 +333,7 @@ class ExecutiveNode(Node):
             p.limits(),
             limit_fraction=p.limit_fraction,
             sample_hz=p.sample_hz,
+            knot_spacing_s=p.knot_spacing_s,
         )
         if plan.limited_by:
             self.log.warning(
@@ -357,7 +362,7 @@ class ExecutiveNode(Node):
             motion = self._run_motion(msg)
             self._sleep(p.settle_s)
         except Halted as exc:
-            outcome, error, motion = "aborted", str(exc), self.motion
+            outcome, error, motion = "aborted", str(exc), None  # no completion time
             self._sleep(max(p.settle_s, 0.3))  # the braking is recorded
         track, self.track = self.track, None
         result = self._judge(plan, traj.arms, track, motion, shortest)
@@ -495,8 +500,11 @@ def _scalars(result: dict[str, Any]) -> dict[str, Any]:
     return {k: result.get(k) for k in keep}
 
 
-def _not_run(index: int, ic: Any, reason: str) -> dict[str, Any]:
-    return {"index": index, "requested_ic": list(ic), "outcome": "not_run", "error": reason}
+def _not_run(index: int, task: str, ic: Any, reason: str) -> dict[str, Any]:
+    return {
+        "index": index, "task": task, "requested_ic": list(ic), "outcome": "not_run",
+        "error": reason,
+    }  # fmt: skip
 
 
 def _ratio_text(ratio: float | None) -> str:

@@ -213,6 +213,9 @@ class Launcher:
         self._child_setup = _child_setup_factory()
         self.started_at = time.monotonic()
         self.reason = ""
+        self.before_stop: Callable[[Launcher], None] | None = None
+        """Called with the launcher (its Zenoh session still open) before the nodes are
+        stopped, e.g. to bring the arms to rest first (``lfd run``)."""
 
     # -- top level -------------------------------------------------------------------------
     def run(self, duration_s: float | None = None) -> int:
@@ -261,6 +264,11 @@ class Launcher:
 
     def _shutdown(self, code: int) -> int:
         """Stop every node in reverse start order, close Zenoh, print and save the summary."""
+        if self.before_stop is not None and self.session is not None:
+            try:
+                self.before_stop(self)
+            except Exception as exc:  # stopping the nodes must go on
+                self.output.info(f"before_stop failed: {type(exc).__name__}: {exc}")
         unclean = self._stop_all()
         if unclean and code == EXIT_OK:
             self.output.info(f"node(s) {', '.join(unclean)} did not stop cleanly")

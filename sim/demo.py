@@ -1,0 +1,201 @@
+"""``lfd demo``: the whole pipeline on the built-in default, every box its own process.
+
+For each task (``--tasks``, default all three):
+
+1. **record** ``--demos`` (9) demonstrations by teleoperation: ``configs/record.toml``
+   (master emulator, interpolator, PyBullet slave, recorder) into ``OUT/sessions/TASK``;
+2. **learn** the task's model from the recordings (``configs/learn.toml``: dtw_lwr) into
+   ``OUT/models/TASK.npz``;
+3. **execute** the task autonomously from ``--executions`` (5) new initial conditions drawn
+   inside the demonstrations' coverage: ``configs/run.toml`` (planner node serving the model,
+   executive, interpolator in trajectory mode, slave, recorder), each execution recorded
+   beside the demonstrations (``execution_NNN.mcap``).
+
+Meanwhile the offline evaluation (``lfd eval``, the paper's Sec. IV-A on generated
+demonstrations) runs as a separate low-priority process (``nice``) and writes ``OUT/eval``.
+At the end: the table of the executions' outcomes, ``OUT/demo.json`` and ``OUT/demo.png``
+(planned against measured paths). Progress lines give the stage, the demonstration or
+execution k of n and the elapsed time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+DEMO_DONE = re.compile(r"demo (\d+)/(\d+) (done|aborted)")
+EXEC_DONE = re.compile(r"execution (\d+)/(\d+) (\w+): (.*)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``lfd demo``."""
+    from sim.tasks import TASKS
+
+    parser.add_argument("--out", type=Path, default=Path("out") / "demo", help="output folder")
+    parser.add_argument("--tasks", nargs="+", choices=TASKS, default=list(TASKS))
+    parser.add_argument("--demos", type=int, default=9, help="demonstrations per task")
+    parser.add_argument("--executions", type=int, default=5, help="autonomous executions per task")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the surgeon and of the ICs")
+    parser.add_argument("--no-eval", action="store_true", help="skip the offline evaluation")
+    parser.add_argument("--record-config", type=Path, default=CONFIGS / "record.toml")
+    parser.add_argument("--run-config", type=Path, default=CONFIGS / "run.toml")
+    parser.add_argument("--verbose", action="store_true", help="echo every node's output")
+
+
+class Clock:
+    """Elapsed time since the start, for the progress lines."""
+
+    def __init__(self) -> None:
+        self.t0 = time.monotonic()
+
+    def say(self, stage: str, text: str) -> None:
+        """Print one progress line: ``[mm:ss] stage: text``."""
+        s = int(time.monotonic() - self.t0)
+        print(f"[{s // 60:02d}:{s % 60:02d}] {stage}: {text}", flush=True)
+
+
+class _Lines:
+    """Turn the nodes' log lines into progress lines (and keep every problem)."""
+
+    def __init__(self, clock: Clock, stage: str, verbose: bool) -> None:
+        self.clock, self.stage, self.verbose = clock, stage, verbose
+        self.finished = False  # after the last one: the shutdown's warnings are expected
+
+    def __call__(self, name: str, line: str) -> bool:
+        if name == "master" and (m := DEMO_DONE.search(line)):
+            k, n, what = m.groups()
+            self.clock.say(self.stage, f"demonstration {k} of {n} {what}")
+            self.finished = k == n
+        elif name == "executive" and (m := EXEC_DONE.search(line)):
+            k, n, what, rest = m.groups()
+            self.clock.say(self.stage, f"execution {k} of {n} {what}: {rest}")
+            self.finished = k == n
+        problem = " WARNING " in line or " ERROR " in line
+        return self.verbose or (problem and not self.finished)
+
+
+def record(task: str, args: argparse.Namespace, clock: Clock) -> int:
+    """Stage 1: record the demonstrations of ``task``."""
+    from runtime.launch.config import load_config
+    from sim import record as rec
+    from sim.run import launch
+
+    sessions = args.out / "sessions" / task
+    opts = argparse.Namespace(
+        task=task, demos=args.demos, out=sessions, seed=args.seed, speed=1.0, overrides=[]
+    )
+    launch_dir = (args.out / "launch" / f"record-{task}").resolve()
+    sets = [*rec.overrides(opts), f'system.output="{launch_dir}"']
+    sets += ["master.pause_s=0.3", "master.placement_s=0.5", "master.start_delay_s=0.3"]
+    config = load_config(args.record_config, sets)
+    clock.say(f"record {task}", f"{args.demos} demonstrations through the master emulator")
+    return launch(config, _Lines(clock, f"record {task}", args.verbose), quiet=True)
+
+
+def learn(task: str, args: argparse.Namespace, clock: Clock) -> Path:
+    """Stage 2: learn the task's model from its recordings."""
+    from runtime.cli import learn as lrn
+
+    model = args.out / "models" / f"{task}.npz"
+    opts = argparse.Namespace(
+        sessions=args.out / "sessions" / task,
+        config=CONFIGS / "learn.toml",
+        planner=None,
+        out=model,
+        param=[],
+        arms=None,
+        task=task,
+    )
+    clock.say(f"learn {task}", "fitting the model on the recorded demonstrations")
+    if lrn.run(opts) != 0:
+        raise RuntimeError(f"lfd learn failed on {opts.sessions}")
+    return model
+
+
+def execute(task: str, model: Path, args: argparse.Namespace, clock: Clock) -> list[dict]:
+    """Stage 3: the autonomous executions; their rows."""
+    from runtime.launch.config import load_config
+    from sim import run as runner
+    from sim.execution_report import load_executions
+
+    opts = argparse.Namespace(
+        task=task, model=model, initial=[], random=args.executions, seed=args.seed + 1,
+        out=args.out / "run" / task, sessions=args.out / "sessions" / task, overrides=[],
+    )  # fmt: skip
+    ics, shortest = runner.model_facts(model)
+    wanted = runner.initial_conditions(opts, ics)
+    config = load_config(args.run_config, runner.overrides(opts, wanted, shortest))
+    results = config.system.output / "executions.json"
+    results.unlink(missing_ok=True)
+    clock.say(f"execute {task}", f"{len(wanted)} autonomous executions")
+    runner.launch(config, _Lines(clock, f"execute {task}", args.verbose), quiet=True)
+    executions = load_executions(results)
+    return executions if executions else [{"task": task, "index": 0, "outcome": "failed"}]
+
+
+def start_eval(args: argparse.Namespace) -> subprocess.Popen | None:
+    """The offline evaluation as a low-priority process (its output in OUT/eval/eval.log)."""
+    if args.no_eval:
+        return None
+    out = args.out / "eval"
+    out.mkdir(parents=True, exist_ok=True)
+    log = (out / "eval.log").open("w")
+    cmd = [sys.executable, "-m", "runtime.cli.main", "eval", "--tasks", *args.tasks]
+    cmd += ["--out", str(out)]
+    return subprocess.Popen(
+        cmd, stdout=log, stderr=subprocess.STDOUT, preexec_fn=lambda: os.nice(19)
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """``lfd demo``: record, learn, execute per task; evaluation beside it; the table."""
+    from sim.execution_report import figure, format_summary, format_table, rows, summary
+
+    clock = Clock()
+    args.out.mkdir(parents=True, exist_ok=True)
+    evaluation = start_eval(args)
+    clock.say("demo", f"tasks {', '.join(args.tasks)} into {args.out}")
+    executions: list[dict[str, Any]] = []
+    code = 0
+    try:
+        for task in args.tasks:
+            if record(task, args, clock) != 0:
+                clock.say(f"record {task}", "FAILED (see the logs under OUT/launch)")
+                code = 1
+                continue
+            model = learn(task, args, clock)
+            executions += execute(task, model, args, clock)
+    finally:
+        if evaluation is not None:
+            clock.say("eval", "waiting for the offline evaluation")
+            code = max(code, _finish_eval(evaluation, args, clock))
+    table = rows(executions)
+    print(format_table(table))
+    per_task = summary(table)
+    print(format_summary(per_task))
+    data = {"executions": table, "summary": per_task, "elapsed_s": time.monotonic() - clock.t0}
+    (args.out / "demo.json").write_text(json.dumps(data, indent=1))
+    figure(executions, args.out / "demo.png")
+    clock.say("demo", f"done: {args.out}/demo.json, demo.png, eval/")
+    if any(r["outcome"] != "completed" for r in table):
+        code = max(code, 1)
+    return code
+
+
+def _finish_eval(evaluation: subprocess.Popen, args: argparse.Namespace, clock: Clock) -> int:
+    try:
+        rc = evaluation.wait(timeout=600)
+    except subprocess.TimeoutExpired:
+        evaluation.kill()
+        rc = -9
+    report = args.out / "eval" / "report.md"
+    clock.say("eval", f"{'written ' + str(report) if rc == 0 else f'FAILED (exit {rc})'}")
+    return 0 if rc == 0 else 1
