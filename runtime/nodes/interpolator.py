@@ -14,7 +14,13 @@ A :class:`~runtime.control.loop.FixedRateLoop` at ``rate_hz`` (1 kHz by default)
      ``{prefix}/interpolator/move_cp`` (both arms in one message) starts at once: each of its
      arms follows its waypoints from the tick that received it (times are seconds from that
      tick). A new trajectory replaces the running one; arms it does not name keep doing what
-     they did. Master poses are not subscribed to in this mode.
+     they did. Master poses are not subscribed to in this mode. A trajectory on ``move_cp``
+     in ``teleop`` mode is not executed: it is counted (``move_cp_ignored``) and logged at
+     most once every 5 s.
+
+   In trajectory mode the node publishes OperatingState on ``{prefix}/{node}/operating_state``
+   when a motion starts (``is_busy`` true) and when every arm it drove has reached its last
+   waypoint at rest (``is_busy`` false, ``detail`` with the duration).
 
 2. one Ruckig update per active arm (:class:`~runtime.control.interpolation.Interpolator`);
 3. one :class:`~runtime.bus.messages.Setpoint` per active arm on ``{prefix}/slave/{arm}/servo_cp``
@@ -37,10 +43,16 @@ clock instead of lagging behind the input by the stall. Input that stops for
 ``stale_after_s`` brings the arm to rest within the limits; it resumes from its current state
 when input returns.
 
+Emergency stop: an :class:`~runtime.bus.messages.EmergencyStop` on ``{prefix}/safety/estop``
+brakes every arm at once from its current state (Ruckig's velocity interface with the
+``estop_acceleration`` and ``estop_jerk`` limits), the node goes to ``FAULT`` and drops every
+input (``ignored_while_stopped``) until a ``reset`` SessionEvent on ``{prefix}/session/event``.
+
 Statistics (in :class:`~runtime.bus.messages.Stats` on ``{prefix}/stats/{node}``, 1 Hz): the
 loop's rate, overruns and lateness; counters ``faults.<code>`` (every occurrence, not rate
 limited), ``ruckig.<Result>`` (Ruckig results over all arms, fallbacks included), ``clutch``,
-``catch_up_steps``, ``trajectories``, ``trajectory_arms_ignored``, plus the base's
+``catch_up_steps``, ``trajectories``, ``trajectories_finished``, ``trajectory_arms_ignored``,
+``move_cp_ignored``, ``estops``, ``resets``, ``ignored_while_stopped``, plus the base's
 ``received``/``dropped``/``sent``/``rejected.*``; gauges ``tracking_error_m.<arm>``
 (``|r(now) - setpoint|`` of the last tick, m), ``tracking_error_max_m.<arm>`` (largest since
 the previous Stats) and ``state.<arm>`` (index in ``ARM_STATES``: 0 idle, 1 tracking,
