@@ -17,7 +17,14 @@ from node_procs import Bus, NodeProcess, wait_until
 from teleop_procs import MasterStreamer
 
 from runtime.bus.keys import Keys
-from runtime.bus.messages import FaultEvent, Setpoint, Stats, TrajectoryMsg, encode
+from runtime.bus.messages import (
+    FaultEvent,
+    OperatingState,
+    Setpoint,
+    Stats,
+    TrajectoryMsg,
+    encode,
+)
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -175,6 +182,7 @@ def test_trajectory_mode_follows_a_trajectory_to_its_end(
     keys = Keys(bus.prefix)
     right = bus.collect(keys.slave_servo_cp("right"), Setpoint)
     left = bus.collect(keys.slave_servo_cp("left"), Setpoint)
+    states_seen = bus.collect(keys.operating_state("interp"), OperatingState)
     _interpolator(start, mode="trajectory")
     times = np.linspace(0.0, 0.8, 41)
     s = times / times[-1]
@@ -199,3 +207,27 @@ def test_trajectory_mode_follows_a_trajectory_to_its_end(
     assert np.allclose(moving[0].position, a, atol=1e-3)
     assert np.abs(np.array([sp.velocity for sp in right])).max() <= MAX_VELOCITY * (1 + 1e-9)
     assert not left
+    # The start and the end of the motion are reported (is_busy), the end at rest.
+    wait_until(lambda: [m.is_busy for m in states_seen][-2:] == [True, False], 5, "busy, idle")
+    busy, done = list(states_seen)[-2:]
+    assert 0.75 < (done.stamp_ns - busy.stamp_ns) / 1e9 < 1.5
+    assert done.state == "ENABLED" and "finished" in done.detail
+    assert done.stamp_ns >= first_hold.stamp_ns - 2_000_000
+
+
+def test_teleop_mode_counts_the_trajectories_it_ignores(
+    bus: Bus, start: Callable[..., NodeProcess]
+) -> None:
+    keys = Keys(bus.prefix)
+    right = bus.collect(keys.slave_servo_cp("right"), Setpoint)
+    stats = bus.collect(keys.stats("interp"), Stats)
+    _interpolator(start, mode="teleop")
+    msg = TrajectoryMsg(times=np.array([0.0, 0.5]), states=np.zeros((2, 3)), arms=("right",))
+    pub = bus.publisher(keys.interpolator_move_cp())
+
+    def counted() -> bool:
+        pub.put(encode(msg))
+        return bool(stats) and stats[-1].counters.get("move_cp_ignored", 0) >= 1
+
+    wait_until(counted, 10, "move_cp_ignored in the Stats")
+    assert not right, "a trajectory in teleop mode moves nothing"
