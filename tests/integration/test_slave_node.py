@@ -6,6 +6,7 @@ malformed payloads counted while the node keeps publishing."""
 from __future__ import annotations
 
 import math
+import signal
 import time
 from collections.abc import Callable
 
@@ -204,7 +205,7 @@ def test_watchdog_faults_rests_and_resumes_only_after_reset(
     faults = bus.collect(keys.fault("slave"), FaultEvent)
     op_states = bus.collect(keys.operating_state("slave"), OperatingState)
     events = bus.publisher(keys.session_event())
-    _slave(start)  # default watchdog_s = 0.05
+    slave = _slave(start)  # default watchdog_s = 0.05
     fault, t_last = _stream_then_stop(bus, faults, op_states, events)
     latency = fault.stamp_ns / 1e9 - t_last
     print(f"watchdog fault {latency * 1e3:.1f} ms after the last setpoint (watchdog_s 50 ms)")
@@ -244,6 +245,10 @@ def test_watchdog_faults_rests_and_resumes_only_after_reset(
         )
     finally:
         streamer.stop()
+    # Stopping is a change of the operating state too.
+    slave.signal(signal.SIGTERM)
+    assert slave.wait(10) == 0
+    wait_for(op_states, lambda m: m.state == "DISABLED", 5, "operating_state DISABLED")
 
 
 def test_malformed_setpoints_are_counted_and_the_node_keeps_running(
