@@ -95,6 +95,8 @@ def record(task: str, args: argparse.Namespace, clock: Clock) -> int:
     launch_dir = (args.out / "launch" / f"record-{task}").resolve()
     sets = [*rec.overrides(opts), f'system.output="{launch_dir}"']
     sets += ["master.pause_s=0.3", "master.placement_s=0.5", "master.start_delay_s=0.3"]
+    # A loaded machine stalls processes for a few hundred ms: a longer watchdog, more retries.
+    sets += ["slave.watchdog_s=0.5", "master.fault_retries=5", "master.placement_timeout_s=10"]
     config = load_config(args.record_config, sets)
     clock.say(f"record {task}", f"{args.demos} demonstrations through the master emulator")
     return launch(config, _Lines(clock, f"record {task}", args.verbose), quiet=True)
