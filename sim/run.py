@@ -47,7 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     which = parser.add_mutually_exclusive_group()
     which.add_argument(
         "--initial", action="append", default=[], metavar="DX,DY,DZ",
-        help="initial condition (left tip minus right tip, m); repeat for several",
+        help="initial condition (left tip minus right tip, m), written --initial=DX,DY,DZ "
+        "(a leading minus sign needs the '='); repeat for several",
     )  # fmt: skip
     which.add_argument("--random", type=int, default=None, metavar="N", help="N random ones")
     parser.add_argument("--seed", type=int, default=0, help="seed of --random")
