@@ -28,6 +28,7 @@ to ``results_file`` (JSON, under the system's output folder) and the node stops 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 import uuid
@@ -225,7 +226,8 @@ class ExecutiveNode(Node):
         """Every execution in turn; then write the results and stop the node."""
         p = self.params
         self._sleep(p.start_delay_s)
-        self._wait(lambda: len(self.latest) == 2, 5.0, "no measured state from the slave")
+        with contextlib.suppress(Halted):  # stopped before the first: every one is not run
+            self._wait(lambda: len(self.latest) == 2, 5.0, "no measured state from the slave")
         n = len(p.initial_conditions)
         for index, ic in enumerate(p.initial_conditions):
             if self.stopping.is_set():
