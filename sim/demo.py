@@ -78,7 +78,9 @@ class _Lines:
             k, n, what, rest = m.groups()
             self.clock.say(self.stage, f"execution {k} of {n} {what}: {rest}")
             self.finished = k == n
-        problem = " WARNING " in line or " ERROR " in line
+        # Errors, and the executive's warnings (limits, stops); a loaded machine makes the
+        # teleoperation chain warn often (stale input, a watchdog retried): see the logs.
+        problem = " ERROR " in line or (name == "executive" and " WARNING " in line)
         return self.verbose or (problem and not self.finished)
 
 
