@@ -9,7 +9,10 @@ For each task (``--tasks``, default all three):
 3. **execute** the task autonomously from ``--executions`` (5) new initial conditions drawn
    inside the demonstrations' coverage: ``configs/run.toml`` (planner node serving the model,
    executive, interpolator in trajectory mode, slave, recorder), each execution recorded
-   beside the demonstrations (``execution_NNN.mcap``).
+   beside the demonstrations (``execution_NNN.mcap``). A fault of the slave or the
+   interpolator (a watchdog tripped by a stall of a loaded machine) aborts that execution;
+   the executive then resets and goes on with the next one (``--reset-after-fault`` of
+   ``lfd run``).
 
 Meanwhile the offline evaluation (``lfd eval``, the paper's Sec. IV-A on generated
 demonstrations) runs as a separate low-priority process (``nice``) and writes ``OUT/eval``.
@@ -133,6 +136,7 @@ def execute(task: str, model: Path, args: argparse.Namespace, clock: Clock) -> l
     opts = argparse.Namespace(
         task=task, model=model, initial=[], random=args.executions, seed=args.seed + 1,
         out=args.out / "run" / task, sessions=args.out / "sessions" / task, overrides=[],
+        reset_after_fault=True,
     )  # fmt: skip
     ics, shortest = runner.model_facts(model)
     wanted = runner.initial_conditions(opts, ics)

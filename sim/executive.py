@@ -21,7 +21,9 @@ Safety: any FaultEvent of a node of ``fault_nodes`` (the slave, the interpolator
 executive publish an EmergencyStop on ``{prefix}/safety/estop`` (the interpolator brakes both
 arms to rest, jerk-limited, and holds them until a ``reset``); an EmergencyStop from anyone
 (``lfd estop``, ``lfd run``'s key or Ctrl-C) ends the running execution as ``aborted`` and
-the executive runs no further execution. When every execution is done the results are written
+the executive runs no further execution (with ``reset_after_fault``, used by ``lfd demo``,
+a stop caused by a *fault* is followed by a ``reset`` SessionEvent and the next execution;
+an operator's emergency stop never is). When every execution is done the results are written
 to ``results_file`` (JSON, under the system's output folder) and the node stops itself
 (exit 0), which ends the launch.
 """
@@ -128,7 +130,7 @@ class ExecutiveParams:
         default=5.0, metadata={"min": 0.1, "help": "wait for the tips at the start (s)"}
     )
     plan_timeout_s: float = field(
-        default=10.0, metadata={"min": 0.1, "help": "wait for the plan reply (s)"}
+        default=30.0, metadata={"min": 0.1, "help": "wait for the plan reply (s)"}
     )
     motion_timeout_s: float = field(
         default=5.0, metadata={"min": 0.1, "help": "wait beyond a motion's duration (s)"}
@@ -141,6 +143,13 @@ class ExecutiveParams:
     )
     pause_s: float = field(
         default=0.2, metadata={"min": 0.0, "help": "wait between executions (s)"}
+    )
+    reset_after_fault: bool = field(
+        default=False,
+        metadata={
+            "help": "after a fault of fault_nodes (never after an operator's emergency stop): "
+            "reset and go on with the next execution"
+        },
     )
     fault_nodes: list[str] = field(
         default_factory=lambda: ["slave", "interpolator"],
@@ -214,6 +223,7 @@ class ExecutiveNode(Node):
         self.track: dict[str, list[tuple[int, tuple[float, ...]]]] | None = None
         self.motion: _Motion | None = None
         self.halted: str | None = None
+        self.halted_by_fault = False
         self.results: list[dict[str, Any]] = []
         self.log.info(
             "executive: %d execution(s) of %s, completion %.0f %% of the shortest demonstration",
@@ -245,9 +255,22 @@ class ExecutiveNode(Node):
                 1e3 * (result.get("deviation_mean_m") or 0.0),
             )  # fmt: skip
             self._write_results()
+            if self.halted is not None and self.halted_by_fault and p.reset_after_fault:
+                self._reset_after_fault()
             self._sleep(p.pause_s)
         self._write_results()
         self.request_stop("executions complete")
+
+    def _reset_after_fault(self) -> None:
+        """Rest, then the ``reset`` SessionEvent that releases the interpolator and the slave."""
+        self._sleep(0.5)
+        self.log.warning("reset after the fault (reset_after_fault): %s", self.halted)
+        self.event_pub.put(
+            SessionEvent(event="reset", task=self.params.task, detail=f"{self.name}: after fault")
+        )
+        self.count("resets_after_fault")
+        self._sleep(0.3)
+        self.halted, self.halted_by_fault = None, False
 
     def _execute(self, index: int, ic: np.ndarray) -> dict[str, Any]:
         p = self.params
@@ -454,7 +477,7 @@ class ExecutiveNode(Node):
         for fault in self.faults.drain():
             if fault.node in self.params.fault_nodes and self.halted is None:
                 reason = f"fault {fault.code} of {fault.node}: {fault.detail}"
-                self.halted = reason
+                self.halted, self.halted_by_fault = reason, True
                 self.log.error("%s: emergency stop", reason)
                 self.estop_pub.put(EmergencyStop(source=self.name, reason=reason))
 

@@ -59,6 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
         help="further launch-file overrides, as for lfd launch",
     )  # fmt: skip
+    parser.add_argument(
+        "--reset-after-fault", action="store_true",
+        help="after a fault of the slave or the interpolator (not after an emergency stop "
+        "from an operator): reset and go on with the next execution",
+    )  # fmt: skip
     parser.add_argument("--verbose", action="store_true", help="echo every node's output")
 
 
@@ -116,6 +121,8 @@ def overrides(
     ]
     if shortest:
         sets.append(f"executive.shortest_demo_s={shortest}")
+    if getattr(args, "reset_after_fault", False):
+        sets.append("executive.reset_after_fault=true")
     return [*sets, *args.overrides]
 
 
