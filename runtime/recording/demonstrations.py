@@ -45,11 +45,17 @@ def learned_arms(metadata: dict[str, Any], default: Sequence[str] | None = None)
     return list(default or ["right"])
 
 
-def _arm_track(session: Any, prefix: str, arm: str) -> tuple[np.ndarray, np.ndarray]:
-    """Times (s, from the slave's own stamps) and measured tips (n, 3) of one arm."""
+def _arm_track(
+    session: Any, prefix: str, arm: str, since_ns: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Times (s, from the slave's own stamps) and measured tips (n, 3) of one arm; states
+    stamped before ``since_ns`` (the demo_start event) are left out: on a loaded machine
+    they can be delivered, and so recorded, after the event."""
     key = f"{prefix}/slave/{arm}/measured_cp"
     stamps, tips = [], []
     for rec in session.decoded(key):
+        if since_ns is not None and rec.message.stamp_ns < since_ns:
+            continue
         stamps.append(rec.message.stamp_ns)
         tips.append(rec.message.position)
     if len(stamps) < 2:
@@ -83,8 +89,10 @@ def demonstration_from_session(session: Any, arms: Sequence[str] | None = None) 
     meta = session.metadata
     prefix = meta.get("prefix") or "lfd"
     arms = list(arms) if arms else learned_arms(meta)
-    t_right, right = _arm_track(session, prefix, "right")
-    t_left, left = _arm_track(session, prefix, "left")
+    since = meta.get("event_stamp_ns")
+    since = int(since) if isinstance(since, int | float) else None
+    t_right, right = _arm_track(session, prefix, "right", since)
+    t_left, left = _arm_track(session, prefix, "left", since)
     # Both arms on the right arm's timestamps (the slave publishes them in the same tick).
     left_on_right = np.column_stack([np.interp(t_right, t_left, left[:, k]) for k in range(3)])
     tracks = {"right": right, "left": left_on_right}

@@ -25,6 +25,7 @@ def _write_demo(
     left0: np.ndarray,
     outcome: str = "completed",
     n: int = 50,
+    since_i: int | None = None,
 ) -> Path:
     meta = make_session_metadata(
         node="recorder",
@@ -33,6 +34,7 @@ def _write_demo(
         demo_index=0,
         initial_condition=(left0 - right0).tolist(),
         detail=json.dumps({"arms": arms}),
+        extra=None if since_i is None else {"event_stamp_ns": 10_000_000_000 + since_i * 4_000_000},
     )
     writer = SessionWriter(path, meta)
     t0 = 10_000_000_000
@@ -65,6 +67,15 @@ def test_one_arm_demonstration_from_the_measured_tips(tmp_path: Path) -> None:
     np.testing.assert_allclose(demo.states[0], RIGHT0)
     np.testing.assert_allclose(demo.t[-1], 49 * 0.004)
     assert demo.metadata["task"] == "touch_and_return"
+
+
+def test_states_stamped_before_demo_start_are_left_out(tmp_path: Path) -> None:
+    """On a loaded machine states from before the demo_start event arrive after it."""
+    path = _write_demo(tmp_path / "demo_000.mcap", ["right"], RIGHT0, LEFT0, since_i=10)
+    demo = demonstration_from_session(read_session(path))
+    assert demo.states.shape == (40, 3)
+    np.testing.assert_allclose(demo.states[0], RIGHT0 + np.array([0.010, 0.0, 0.0]))
+    np.testing.assert_allclose(demo.initial_condition, LEFT0 - RIGHT0 + np.array([0.0, 0.0, 0.005]))
 
 
 def test_two_arm_demonstration_stacks_right_then_left(tmp_path: Path) -> None:
