@@ -35,27 +35,27 @@ import json
 import time
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
+import msgspec
 import numpy as np
+from msgspec import Meta
 
 from runtime.bus.messages import (
     ARMS,
     EmergencyStop,
     FaultEvent,
-    MessageError,
     OperatingState,
     PlanReply,
     PlanRequest,
     SessionEvent,
     SlaveState,
     TrajectoryMsg,
-    decode,
-    encode,
 )
 from runtime.bus.node import Node
+from runtime.bus.query import QueryError, Requester
 from runtime.control.interpolation import Limits
 from sim.execution import ScaledPlan, judge, placement_trajectory, start_tips, time_scale
 from sim.tasks import TASKS, check_task
@@ -63,103 +63,95 @@ from sim.tasks import TASKS, check_task
 __all__ = ["ExecutiveNode", "ExecutiveParams", "shortest_demo_from_reply"]
 
 POLL_S = 0.002
-SHORTEST_KEYS = ("shortest_demo_s", "min_demo_duration_s", "shortest_demonstration_s")
+SHORTEST_KEYS = ("min_demo_duration_s", "shortest_demo_s")
 """Where a plan reply may carry the shortest demonstration's duration (field or diagnostic)."""
 
 
-@dataclass(frozen=True)
-class ExecutiveParams:
+class ExecutiveParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Parameters of :class:`ExecutiveNode`."""
 
-    task: str = field(
-        default="touch_and_return", metadata={"choices": list(TASKS), "help": "task to execute"}
+    task: Annotated[Literal[TASKS], Meta(description="task to execute")] = "touch_and_return"
+    initial_conditions: Annotated[
+        list[tuple[float, float, float]],
+        Meta(description="initial conditions (left tip minus right tip, m), one execution each"),
+    ] = msgspec.field(default_factory=list)
+    right_start: Annotated[
+        tuple[float, float, float] | None,
+        Meta(description="right tip at the start (m); default the nominal one"),
+    ] = None
+    planner: Annotated[
+        str | None, Meta(description="planner that must answer (default: the one served)")
+    ] = None
+    shortest_demo_s: Annotated[
+        float, Meta(ge=0.0, description="shortest demonstration (s); 0 = from the plan reply")
+    ] = 0.0
+    completion_ratio: Annotated[
+        float, Meta(ge=0.05, le=10.0, description="completion time / shortest demonstration")
+    ] = 0.8
+    time_margin_s: Annotated[
+        float, Meta(ge=0.0, description="kept below the completion target (s)")
+    ] = 0.1
+    max_velocity: Annotated[
+        float, Meta(ge=1e-6, description="the interpolator's velocity limit (m/s)")
+    ] = 0.25
+    max_acceleration: Annotated[
+        float, Meta(ge=1e-6, description="the interpolator's acceleration limit (m/s^2)")
+    ] = 2.5
+    max_jerk: Annotated[
+        float, Meta(ge=1e-6, description="the interpolator's jerk limit (m/s^3)")
+    ] = 50.0
+    limit_fraction: Annotated[
+        float, Meta(ge=0.01, le=1.0, description="share of each limit used")
+    ] = 0.9
+    sample_hz: Annotated[
+        float, Meta(ge=1.0, description="waypoint rate of the trajectories (Hz)")
+    ] = 100.0
+    knot_spacing_s: Annotated[
+        float, Meta(ge=0.0, description="planned time between spline knots (s); 0 interpolates")
+    ] = 0.2
+    placement_s: Annotated[
+        float, Meta(ge=0.01, description="shortest duration of a placement leg (s)")
+    ] = 0.5
+    placement_speed: Annotated[
+        float, Meta(ge=0.001, description="peak tip speed while placing (m/s)")
+    ] = 0.12
+    placement_clearance: Annotated[
+        float, Meta(ge=0.0, description="shaft clearance kept while placing (m)")
+    ] = 0.002
+    placement_tolerance: Annotated[
+        float, Meta(ge=1e-6, description="measured tips within this of the start (m)")
+    ] = 0.002
+    placement_timeout_s: Annotated[
+        float, Meta(ge=0.1, description="wait for the tips at the start (s)")
+    ] = 5.0
+    plan_timeout_s: Annotated[
+        float, Meta(ge=0.1, description="wait for the planner node and the plan reply (s)")
+    ] = 30.0
+    motion_timeout_s: Annotated[
+        float, Meta(ge=0.1, description="wait beyond a motion's duration (s)")
+    ] = 5.0
+    settle_s: Annotated[float, Meta(ge=0.0, description="measured after the end of motion (s)")] = (
+        0.2
     )
-    initial_conditions: list[tuple[float, float, float]] = field(
-        default_factory=list,
-        metadata={"help": "initial conditions (left tip minus right tip, m), one execution each"},
+    start_delay_s: Annotated[
+        float, Meta(ge=0.0, description="wait before the first execution (s)")
+    ] = 0.5
+    pause_s: Annotated[float, Meta(ge=0.0, description="wait between executions (s)")] = 0.2
+    reset_after_fault: Annotated[
+        bool,
+        Meta(
+            description="after a fault of fault_nodes (never after an operator's "
+            "emergency stop): reset and go on with the next execution"
+        ),
+    ] = False
+    fault_nodes: Annotated[
+        list[str], Meta(description="a FaultEvent of these nodes stops everything")
+    ] = msgspec.field(default_factory=lambda: ["slave", "interpolator"])
+    interpolator_node: Annotated[str, Meta(description="node name of the interpolator")] = (
+        "interpolator"
     )
-    right_start: tuple[float, float, float] | None = field(
-        default=None, metadata={"help": "right tip at the start (m); default the nominal one"}
-    )
-    planner: str | None = field(
-        default=None, metadata={"help": "planner that must answer (default: the one served)"}
-    )
-    shortest_demo_s: float = field(
-        default=0.0,
-        metadata={"min": 0.0, "help": "shortest demonstration (s); 0 = from the plan reply"},
-    )
-    completion_ratio: float = field(
-        default=0.8,
-        metadata={"min": 0.05, "max": 10.0, "help": "completion time / shortest demonstration"},
-    )
-    time_margin_s: float = field(
-        default=0.1, metadata={"min": 0.0, "help": "kept below the completion target (s)"}
-    )
-    max_velocity: float = field(
-        default=0.25, metadata={"min": 1e-6, "help": "the interpolator's velocity limit (m/s)"}
-    )
-    max_acceleration: float = field(
-        default=2.5, metadata={"min": 1e-6, "help": "the interpolator's acceleration limit"}
-    )
-    max_jerk: float = field(
-        default=50.0, metadata={"min": 1e-6, "help": "the interpolator's jerk limit (m/s^3)"}
-    )
-    limit_fraction: float = field(
-        default=0.9, metadata={"min": 0.01, "max": 1.0, "help": "share of each limit used"}
-    )
-    sample_hz: float = field(
-        default=100.0, metadata={"min": 1.0, "help": "waypoint rate of the trajectories (Hz)"}
-    )
-    knot_spacing_s: float = field(
-        default=0.2,
-        metadata={"min": 0.0, "help": "planned time between spline knots (s); 0 interpolates"},
-    )
-    placement_s: float = field(
-        default=0.5, metadata={"min": 0.01, "help": "shortest duration of a placement leg (s)"}
-    )
-    placement_speed: float = field(
-        default=0.12, metadata={"min": 0.001, "help": "peak tip speed while placing (m/s)"}
-    )
-    placement_clearance: float = field(
-        default=0.002, metadata={"min": 0.0, "help": "shaft clearance kept while placing (m)"}
-    )
-    placement_tolerance: float = field(
-        default=0.002, metadata={"min": 1e-6, "help": "measured tips within this of the start"}
-    )
-    placement_timeout_s: float = field(
-        default=5.0, metadata={"min": 0.1, "help": "wait for the tips at the start (s)"}
-    )
-    plan_timeout_s: float = field(
-        default=30.0, metadata={"min": 0.1, "help": "wait for the plan reply (s)"}
-    )
-    motion_timeout_s: float = field(
-        default=5.0, metadata={"min": 0.1, "help": "wait beyond a motion's duration (s)"}
-    )
-    settle_s: float = field(
-        default=0.2, metadata={"min": 0.0, "help": "measured after the end of motion (s)"}
-    )
-    start_delay_s: float = field(
-        default=0.5, metadata={"min": 0.0, "help": "wait before the first execution (s)"}
-    )
-    pause_s: float = field(
-        default=0.2, metadata={"min": 0.0, "help": "wait between executions (s)"}
-    )
-    reset_after_fault: bool = field(
-        default=False,
-        metadata={
-            "help": "after a fault of fault_nodes (never after an operator's emergency stop): "
-            "reset and go on with the next execution"
-        },
-    )
-    fault_nodes: list[str] = field(
-        default_factory=lambda: ["slave", "interpolator"],
-        metadata={"help": "a FaultEvent of these nodes stops everything"},
-    )
-    interpolator_node: str = field(
-        default="interpolator", metadata={"help": "node name of the interpolator"}
-    )
-    results_file: str = field(
-        default="executions.json", metadata={"help": "results (JSON) under the system output"}
+    results_file: Annotated[str, Meta(description="results (JSON) under the system output")] = (
+        "executions.json"
     )
 
     def __post_init__(self) -> None:
@@ -219,6 +211,9 @@ class ExecutiveNode(Node):
         )
         self.estops = self.subscribe(k.estop(), EmergencyStop, "fifo")
         self.faults = self.subscribe(k.fault_all(), FaultEvent, "fifo")
+        self.planner = Requester(
+            self._require_session(), k.planner_plan(), PlanReply, p.plan_timeout_s
+        )
         self.latest: dict[str, np.ndarray] = {}
         self.track: dict[str, list[tuple[int, tuple[float, ...]]]] | None = None
         self.motion: _Motion | None = None
@@ -238,6 +233,7 @@ class ExecutiveNode(Node):
         self._sleep(p.start_delay_s)
         with contextlib.suppress(Halted):  # stopped before the first: every one is not run
             self._wait(lambda: len(self.latest) == 2, 5.0, "no measured state from the slave")
+            self._wait(self.planner.matched, p.plan_timeout_s, "no planner node")
         n = len(p.initial_conditions)
         for index, ic in enumerate(p.initial_conditions):
             if self.stopping.is_set():
@@ -317,28 +313,16 @@ class ExecutiveNode(Node):
         request = PlanRequest(
             request_id=f"{self.name}-{uuid.uuid4().hex[:8]}",
             initial_condition=tuple(float(x) for x in ic),
+            task=p.task,
             planner=p.planner,
         )
-        session = self._require_session()
-        errors: list[str] = []
-        for reply in session.get(
-            self.keys.planner_plan(), payload=encode(request), timeout=p.plan_timeout_s
-        ):
-            if reply.ok is None:
-                errors.append(reply.err.payload.to_string() if reply.err else "error reply")
-                continue
-            try:
-                answer = decode(reply.ok.payload.to_bytes(), PlanReply)
-            except MessageError as exc:
-                errors.append(f"undecodable reply: {exc}")
-                continue
-            if not answer.ok:
-                errors.append(answer.error)
-                continue
-            return answer
-        raise RuntimeError(
-            f"no plan from {self.keys.planner_plan()}: {'; '.join(errors) or 'no reply'}"
-        )
+        try:
+            answer = self.planner.ask(request)
+        except QueryError as exc:
+            raise RuntimeError(f"no plan: {exc}") from None
+        if not answer.ok:
+            raise RuntimeError(f"no plan from {self.planner.key}: {answer.code}: {answer.error}")
+        return answer
 
     def _perform(self, index: int, ic: np.ndarray, reply: PlanReply) -> dict[str, Any]:
         p = self.params

@@ -113,7 +113,9 @@ def overrides(
     out = args.out.resolve()
     sessions = (args.sessions or out / "sessions").resolve()
     sets = [
-        f'planner.model="{args.model.resolve()}"',
+        'planner.source="models"',
+        f"planner.models={json.dumps([str(args.model.resolve())])}",
+        f"planner.tasks={json.dumps([args.task])}",
         f"executive.task={args.task}",
         f"executive.initial_conditions={json.dumps(ics)}",
         f'recorder.out_dir="{sessions}"',

@@ -25,6 +25,7 @@ from runtime.bus.messages import (
     MessageError,
     OperatingState,
     PlannerSelect,
+    PlannerStatus,
     PlanReply,
     PlanRequest,
     RejectCounter,
@@ -100,6 +101,18 @@ EXAMPLES: list[Message] = [
     OperatingState(seq=12, stamp_ns=120, node="slave", state="FAULT", detail="collision"),
     Heartbeat(seq=13, stamp_ns=130, node="planner", uptime_s=12.5, state="ENABLED"),
     EmergencyStop(seq=14, stamp_ns=140, source="lfd-estop", reason="key e"),
+    PlannerStatus(
+        seq=14,
+        stamp_ns=140,
+        node="planner",
+        planner="dtw_lwr",
+        params={"d": None, "n_steps": 200},
+        tasks=("touch_and_return",),
+        sources=("generated:sim",),
+        n_demos=(9,),
+        min_demo_duration_s=(2.96,),
+        coverage_radius=(0.024,),
+    ),
 ]
 
 
@@ -268,6 +281,8 @@ DECODE_ERRORS = [
     ("bad_value", _wire(POSE, seq=-1), "MasterPose.seq"),
     ("bad_value", _wire(HEARTBEAT, state="ON"), "Heartbeat.state"),
     ("bad_value", _wire(HEARTBEAT, node="a/b"), "Heartbeat.node"),
+    ("bad_value", _wire(EXAMPLES[13], state="ON"), "Heartbeat.state"),
+    ("bad_value", _wire(EXAMPLES[13], node="a/b"), "Heartbeat.node"),
     ("bad_value", _wire(EXAMPLES[3], event="party"), "SessionEvent.event"),
     ("bad_length", _wire(EXAMPLES[4], initial_condition=[]), "PlanRequest.initial_condition"),
     ("bad_value", _wire(EXAMPLES[4], n_steps=1), "PlanRequest.n_steps"),
@@ -297,6 +312,7 @@ def test_every_reason_is_tested() -> None:
 def test_wrong_kind_names_both_kinds() -> None:
     with pytest.raises(MessageError) as exc:
         decode(encode(HEARTBEAT), MasterPose)
+        decode(encode(EXAMPLES[13]), MasterPose)
     assert exc.value.reason == "wrong_kind"
     assert "heartbeat" in str(exc.value) and "master_pose" in str(exc.value)
 
