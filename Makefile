@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/lfd eval --out $(OUT)/eval
+	$(BIN)/lfd demo --out $(OUT)/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
