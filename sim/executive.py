@@ -238,6 +238,8 @@ class ExecutiveNode(Node):
         for index, ic in enumerate(p.initial_conditions):
             if self.stopping.is_set():
                 break
+            if self.halted is not None and self.halted_by_fault and p.reset_after_fault:
+                self._reset_after_fault()  # a fault reported again after the last reset
             if self.halted is not None:
                 self.results.append(_not_run(index, p.task, ic, self.halted))
                 continue
