@@ -457,6 +457,8 @@ class ExecutiveNode(Node):
             elif not report.is_busy and motion.started_ns is not None:
                 motion.finished_ns = motion.finished_ns or report.stamp_ns
         for estop in self.estops.drain():
+            if estop.source == self.name:
+                continue  # our own, sent for a fault (already halted by it)
             if self.halted is None:
                 self.halted = f"emergency stop from {estop.source}: {estop.reason}"
                 self.log.warning("%s", self.halted)
