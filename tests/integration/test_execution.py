@@ -116,7 +116,7 @@ def test_emergency_stop_mid_execution_brings_both_tips_to_rest(
     for arm in ("right", "left"):
         t, v = speeds(list(measured[arm]))
         before = v[(t > stop_s - 0.2) & (t < stop_s)]
-        assert before.max() > 0.01, f"{arm} was not moving before the stop"
+        assert before.max() > 3 * REST_SPEED, f"{arm} was not moving before the stop"
         moving = t[(t >= stop_s) & (t < end_s) & (v >= REST_SPEED)]
         rest_s = (moving.max() + SPEED_WINDOW_S if moving.size else stop_s) - stop_s
         stalled = stall_time(list(measured[arm]), stop_s, stop_s + REST_WITHIN_S + 0.5)
