@@ -1353,3 +1353,23 @@ class ReplayControl(Message, kw_only=True):
     kind: Literal["replay_control"]
     command: ReplayCommand
     count: Annotated[int, Meta(ge=1, le=_INT64_MAX)] = 1
+
+
+class EmergencyStop(Message, kw_only=True):
+    """Stop every arm now, jerk-limited; nothing moves again until a ``reset`` SessionEvent.
+
+    Published on ``{prefix}/safety/estop`` by ``lfd estop``, ``lfd run`` (its terminal key and
+    Ctrl-C) and the executive (on a FaultEvent of the slave or the interpolator).
+
+    Parameters
+    ----------
+    source : str
+        Who asked for it (a node name, ``lfd-estop``, ``lfd-run``): a node name.
+    reason : str
+        Why (free text).
+    """
+
+    KIND: ClassVar[str] = "estop"
+    kind: Literal["estop"]
+    source: NodeName
+    reason: str = ""

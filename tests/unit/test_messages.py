@@ -17,6 +17,7 @@ from runtime.bus.messages import (
     REASONS,
     SCHEMA_VERSION,
     Ack,
+    EmergencyStop,
     FaultEvent,
     Heartbeat,
     MasterPose,
@@ -100,6 +101,7 @@ EXAMPLES: list[Message] = [
     FaultEvent(seq=11, stamp_ns=110, node="slave", code="collision", arm="left", detail="x"),
     OperatingState(seq=12, stamp_ns=120, node="slave", state="FAULT", detail="collision"),
     Heartbeat(seq=13, stamp_ns=130, node="planner", uptime_s=12.5, state="ENABLED"),
+    EmergencyStop(seq=14, stamp_ns=140, source="lfd-estop", reason="key e"),
     PlannerStatus(
         seq=14,
         stamp_ns=140,
@@ -128,6 +130,7 @@ def _wire(msg: Message, **changes: object) -> bytes:
 
 
 POSE = EXAMPLES[0]
+HEARTBEAT = next(m for m in EXAMPLES if isinstance(m, Heartbeat))
 
 
 # -- round trips and layout ------------------------------------------------------------------
@@ -278,6 +281,8 @@ DECODE_ERRORS = [
     ("bad_length", _wire(POSE, orientation=[0.0, 0.0, 0.0, 1.0, 0.0]), "MasterPose.orientation"),
     ("bad_value", _wire(POSE, arm="middle"), "MasterPose.arm"),
     ("bad_value", _wire(POSE, seq=-1), "MasterPose.seq"),
+    ("bad_value", _wire(HEARTBEAT, state="ON"), "Heartbeat.state"),
+    ("bad_value", _wire(HEARTBEAT, node="a/b"), "Heartbeat.node"),
     ("bad_value", _wire(EXAMPLES[13], state="ON"), "Heartbeat.state"),
     ("bad_value", _wire(EXAMPLES[13], node="a/b"), "Heartbeat.node"),
     ("bad_value", _wire(EXAMPLES[3], event="party"), "SessionEvent.event"),
@@ -308,6 +313,7 @@ def test_every_reason_is_tested() -> None:
 
 def test_wrong_kind_names_both_kinds() -> None:
     with pytest.raises(MessageError) as exc:
+        decode(encode(HEARTBEAT), MasterPose)
         decode(encode(EXAMPLES[13]), MasterPose)
     assert exc.value.reason == "wrong_kind"
     assert "heartbeat" in str(exc.value) and "master_pose" in str(exc.value)
