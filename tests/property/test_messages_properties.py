@@ -16,6 +16,7 @@ from runtime.bus.messages import (
     SESSION_EVENTS,
     SEVERITIES,
     Ack,
+    EmergencyStop,
     FaultEvent,
     Heartbeat,
     MasterPose,
@@ -211,6 +212,7 @@ STRATEGIES: dict[type[Message], st.SearchStrategy[Message]] = {
             **COMMON,
         )
     ),
+    EmergencyStop: st.builds(EmergencyStop, source=NAME, reason=TEXT, **COMMON),
     ReplayControl: st.builds(
         ReplayControl,
         command=st.sampled_from(REPLAY_COMMANDS),

@@ -81,7 +81,7 @@ def test_default_params_and_overrides() -> None:
     [
         ({"initial_right_tip": [0.3, 0.0, 0.0]}, "initial_right_tip.*outside the workspace"),
         ({"initial_left_tip": [-0.03, 0.0]}, "initial_left_tip"),
-        ({"initial_right_tip": list(NOMINAL_LEFT_TIP)}, "collide"),
+        ({"initial_right_tip": NOMINAL_LEFT_TIP.tolist()}, "collide"),
         ({"clearance": 0.2}, "collide"),
         ({"collision_method": "bvh"}, "collision_method"),
         ({"publish_every": 0}, "publish_every"),
