@@ -60,13 +60,14 @@ from scipy.interpolate import CubicSpline, make_lsq_spline
 
 from runtime.control.interpolation import Limits
 from sim.emulator import PlacementPath, plan_placement
-from sim.scene import NOMINAL_RIGHT_TIP
+from sim.scene import DEFAULT_SCENE, NOMINAL_RIGHT_TIP, Scene, shaft_axis_distances
 from sim.tasks import Variability, make_script, task_success
 
 __all__ = [
     "ScaledPlan",
     "coverage_radius",
     "judge",
+    "keep_clearance",
     "path_deviation",
     "placement_trajectory",
     "random_initial_conditions",
@@ -111,6 +112,7 @@ class ScaledPlan:
     limited_by: str | None
     peaks: dict[str, float] = field(default_factory=dict)
     fit_error_m: float = 0.0
+    clearance_adjusted: int = 0
 
     def facts(self) -> dict[str, Any]:
         """JSON-able summary (no arrays)."""
@@ -123,6 +125,7 @@ class ScaledPlan:
             "peaks": dict(self.peaks),
             "fit_error_m": self.fit_error_m,
             "n_samples": int(self.times.shape[0]),
+            "clearance_adjusted": self.clearance_adjusted,
         }
 
 
@@ -225,6 +228,62 @@ def _spline(u: np.ndarray, x: np.ndarray, n_pieces: float) -> Any:
     inner = np.linspace(0.0, 1.0, pieces + 1)[1:-1]
     knots = np.r_[[0.0] * 4, inner, [1.0] * 4]
     return make_lsq_spline(u, x, knots, k=3)
+
+
+def keep_clearance(
+    states: np.ndarray,
+    arms: tuple[str, ...],
+    held_left: np.ndarray,
+    clearance: float,
+    scene: Scene = DEFAULT_SCENE,
+) -> tuple[np.ndarray, int]:
+    """Move the right tip of every sample that comes closer than ``clearance`` to contact.
+
+    The slave refuses any setpoint that makes the shafts touch (a ``collision`` fault), but a
+    touch is a contact task: a plan that reaches contact, even by micrometres, would stop the
+    execution. This keeps the right tip ``clearance`` short of contact (as the surgeon's own
+    touch stops short), pushing it along the gradient of the shafts' distance (its shaft
+    pivots about its port); samples farther than that are unchanged.
+
+    Parameters
+    ----------
+    states : ndarray of shape (M, 3 * len(arms))
+        The retimed plan, 3 columns per arm of ``arms`` (right first when present).
+    arms : tuple of str
+    held_left : ndarray of shape (3,)
+        The left tip when the plan does not move the left arm.
+    clearance : float
+        Distance (m) kept from contact (the shafts' axes stay ``2 r + clearance`` apart).
+
+    Returns
+    -------
+    states : ndarray of shape (M, 3 * len(arms))
+        A copy, adjusted.
+    n_adjusted : int
+        Samples whose right tip was moved.
+    """
+    out = np.array(states, dtype=float, copy=True)
+    if "right" not in arms:
+        return out, 0
+    r0 = 3 * arms.index("right")
+    right = out[:, r0 : r0 + 3]
+    left = (
+        out[:, 3 * arms.index("left") :][:, :3]
+        if "left" in arms
+        else np.tile(held_left, (len(out), 1))
+    )
+    limit = 2.0 * scene.shaft_radius + clearance
+    near = np.nonzero(shaft_axis_distances(right, left, scene) < limit)[0]
+    steps = 1e-5 * np.vstack([np.eye(3), -np.eye(3)])
+    for i in near:
+        for _ in range(20):
+            d = float(shaft_axis_distances(right[i][None], left[i][None], scene)[0])
+            if d >= limit:
+                break
+            probe = shaft_axis_distances(right[i] + steps, np.tile(left[i], (6, 1)), scene)
+            grad = (probe[:3] - probe[3:]) / 2e-5
+            right[i] += grad * (limit - d + 1e-6) / max(float(grad @ grad), 1e-12)
+    return out, len(near)
 
 
 def start_tips(

@@ -31,6 +31,7 @@ to ``results_file`` (JSON, under the system's output folder) and the node stops 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import time
 import uuid
@@ -57,7 +58,14 @@ from runtime.bus.messages import (
 from runtime.bus.node import Node
 from runtime.bus.query import QueryError, Requester
 from runtime.control.interpolation import Limits
-from sim.execution import ScaledPlan, judge, placement_trajectory, start_tips, time_scale
+from sim.execution import (
+    ScaledPlan,
+    judge,
+    keep_clearance,
+    placement_trajectory,
+    start_tips,
+    time_scale,
+)
 from sim.tasks import TASKS, check_task
 
 __all__ = ["ExecutiveNode", "ExecutiveParams", "shortest_demo_from_reply"]
@@ -118,6 +126,10 @@ class ExecutiveParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     placement_clearance: Annotated[
         float, Meta(ge=0.0, description="shaft clearance kept while placing (m)")
     ] = 0.002
+    contact_clearance: Annotated[
+        float,
+        Meta(ge=0.0, le=0.001, description="distance from contact the plan is kept at (m)"),
+    ] = 0.0004
     placement_tolerance: Annotated[
         float, Meta(ge=1e-6, description="measured tips within this of the start (m)")
     ] = 0.002
@@ -346,6 +358,10 @@ class ExecutiveNode(Node):
             sample_hz=p.sample_hz,
             knot_spacing_s=p.knot_spacing_s,
         )
+        states, adjusted = keep_clearance(
+            plan.states, tuple(traj.arms), self.latest["left"], p.contact_clearance
+        )
+        plan = dataclasses.replace(plan, states=states, clearance_adjusted=adjusted)
         if plan.limited_by:
             self.log.warning(
                 "the %s limit allows no less than %.2f s (target %.2f s): running as fast as "

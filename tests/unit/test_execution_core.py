@@ -143,3 +143,28 @@ def test_emergency_stop_brakes_every_arm_with_the_brake_limits() -> None:
     assert all(np.linalg.norm(s.velocity) == 0.0 for s in states.values() if s is not None)
     core.release(LIMITS)
     assert core["right"].limits == LIMITS
+
+
+def test_keep_clearance_stops_a_touch_short_of_contact_and_leaves_the_rest() -> None:
+    from sim.execution import keep_clearance
+    from sim.scene import DEFAULT_SCENE, NOMINAL_LEFT_TIP, shaft_axis_distances
+
+    left = NOMINAL_LEFT_TIP
+    z = np.linspace(0.03, left[2] + 0.001, 60)  # down onto the left tip, 1 mm into contact
+    right = np.c_[np.full(60, left[0]), np.zeros(60), z]
+    held = np.tile(left, (60, 1))
+    contact = 2.0 * DEFAULT_SCENE.shaft_radius
+    assert shaft_axis_distances(right, held).min() < contact  # the plan would be refused
+    out, n = keep_clearance(right, ("right",), left, 0.0004)
+    after = shaft_axis_distances(out, held)
+    assert n > 0
+    assert after.min() >= contact + 0.0004 - 1e-7  # 0.4 mm short of contact, no closer
+    assert after.min() <= contact + 0.0006  # and still a touch (within 1 mm of contact)
+    far = shaft_axis_distances(right, held) >= contact + 0.0004
+    np.testing.assert_array_equal(out[far], right[far])  # the rest of the plan unchanged
+    # two arms: the left columns move with the plan and are never changed
+    both = np.c_[right, held]
+    out2, n2 = keep_clearance(both, ("right", "left"), left, 0.0004)
+    assert n2 == n
+    np.testing.assert_array_equal(out2[:, 3:], held)
+    np.testing.assert_allclose(out2[:, :3], out)
