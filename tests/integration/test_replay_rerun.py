@@ -196,7 +196,8 @@ def test_ease_in_reaches_the_first_pose_within_the_limits(
         tips = np.array([s.position for _, s in before if s.arm == arm])
         assert tips.size, f"no measured state of the {arm} arm before the replay"
         if arm == "right":
-            assert np.linalg.norm(tips[0] - first[arm]) > 0.02  # it had somewhere to go
+            # it had somewhere to go (about 19 mm with the nominal tips of sim.scene)
+            assert np.linalg.norm(tips[0] - first[arm]) > 0.01
         assert np.linalg.norm(tips[-1] - first[arm]) <= SETTLE_TOLERANCE + 1e-4, arm
     # the interpolator's setpoints never exceeded its limits: no jump
     limits = InterpolatorParams().limits()
