@@ -60,7 +60,7 @@ from scipy.interpolate import CubicSpline, make_lsq_spline
 
 from runtime.control.interpolation import Limits
 from sim.emulator import PlacementPath, plan_placement
-from sim.scene import DEFAULT_SCENE, NOMINAL_RIGHT_TIP, Scene, shaft_axis_distances
+from sim.scene import DEFAULT_SCENE, Scene, shaft_axis_distances
 from sim.tasks import Variability, make_script, task_success
 
 __all__ = [
@@ -296,8 +296,7 @@ def start_tips(
     ValueError
         A start outside the scene (as :func:`sim.tasks.make_script` checks it).
     """
-    right = NOMINAL_RIGHT_TIP if right_start is None else right_start
-    script = make_script(task, initial_condition, 0, Variability.none(), right_start=right)
+    script = make_script(task, initial_condition, 0, Variability.none(), right_start=right_start)
     return script.right_start, script.left_start
 
 

@@ -2,9 +2,10 @@
 
 For each initial condition of ``initial_conditions``, one execution (the paper's Sec. IV-B):
 
-1. **place**: both tips move to the start (right tip at ``right_start``, left tip at
-   ``right_start + ic``, eq. 12) along the master emulator's collision-free minimum-jerk route
-   (:func:`sim.execution.placement_trajectory`), sent as a TrajectoryMsg on
+1. **place**: both tips move to the start (right tip at ``right_start``, by default where
+   the emulated surgeon starts it for that initial condition, ``sim.surgeon.draw_right_start``
+   without spread; left tip at ``right_start + ic``, eq. 12) along the master emulator's
+   collision-free minimum-jerk route (:func:`sim.execution.placement_trajectory`), sent as a TrajectoryMsg on
    ``{prefix}/interpolator/move_cp``; the executive waits for the interpolator's end of motion
    (its OperatingState ``is_busy`` back to false) and for the slave's measured tips within
    ``placement_tolerance`` of the start;
@@ -85,7 +86,7 @@ class ExecutiveParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     ] = msgspec.field(default_factory=list)
     right_start: Annotated[
         tuple[float, float, float] | None,
-        Meta(description="right tip at the start (m); default the nominal one"),
+        Meta(description="right tip at the start (m); default: where the surgeon starts it"),
     ] = None
     planner: Annotated[
         str | None, Meta(description="planner that must answer (default: the one served)")
