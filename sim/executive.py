@@ -5,8 +5,8 @@ For each initial condition of ``initial_conditions``, one execution (the paper's
 1. **place**: both tips move to the start (right tip at ``right_start``, by default where
    the emulated surgeon starts it for that initial condition, ``sim.surgeon.draw_right_start``
    without spread; left tip at ``right_start + ic``, eq. 12) along the master emulator's
-   collision-free minimum-jerk route (:func:`sim.execution.placement_trajectory`), sent as a TrajectoryMsg on
-   ``{prefix}/interpolator/move_cp``; the executive waits for the interpolator's end of motion
+   collision-free minimum-jerk route (:func:`sim.execution.placement_trajectory`), sent as a
+   TrajectoryMsg on ``{prefix}/interpolator/move_cp``; the executive waits for the interpolator's end of motion
    (its OperatingState ``is_busy`` back to false) and for the slave's measured tips within
    ``placement_tolerance`` of the start;
 2. **plan**: a PlanRequest on ``{prefix}/planner/plan`` with the *measured* initial condition
