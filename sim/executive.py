@@ -6,9 +6,9 @@ For each initial condition of ``initial_conditions``, one execution (the paper's
    the emulated surgeon starts it for that initial condition, ``sim.surgeon.draw_right_start``
    without spread; left tip at ``right_start + ic``, eq. 12) along the master emulator's
    collision-free minimum-jerk route (:func:`sim.execution.placement_trajectory`), sent as a
-   TrajectoryMsg on ``{prefix}/interpolator/move_cp``; the executive waits for the interpolator's end of motion
-   (its OperatingState ``is_busy`` back to false) and for the slave's measured tips within
-   ``placement_tolerance`` of the start;
+   TrajectoryMsg on ``{prefix}/interpolator/move_cp``; the executive waits for the
+   interpolator's end of motion (its OperatingState ``is_busy`` back to false) and for the
+   slave's measured tips within ``placement_tolerance`` of the start;
 2. **plan**: a PlanRequest on ``{prefix}/planner/plan`` with the *measured* initial condition
    (measured left tip minus measured right tip, eq. 12);
 3. **execute**: the plan retimed by :func:`sim.execution.time_scale` so that it lasts at most
