@@ -22,13 +22,13 @@ import argparse
 import contextlib
 import json
 import sys
-import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from runtime.cli.terminal import single_keys
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "run.toml"
 PROGRESS = ("execution ", "placing", "limit allows", "emergency", "EMERGENCY", "fault ")
@@ -160,41 +160,17 @@ def _before_stop(launcher: Any) -> None:
         time.sleep(BRAKE_WAIT_S)
 
 
-@contextlib.contextmanager
-def _keys(launcher: Any) -> Iterator[None]:
+def _keys(launcher: Any) -> contextlib.AbstractContextManager[None]:
     """Read single keys from the terminal while the launch runs: e/space stop, r resets."""
-    if not sys.stdin.isatty():
-        yield
-        return
-    import termios
-    import tty
 
-    fd = sys.stdin.fileno()
-    saved = termios.tcgetattr(fd)
-    done = threading.Event()
+    def on_key(key: str) -> None:
+        key = key.lower()
+        if key in STOP_KEYS:
+            _send(launcher, reset=False, reason=f"key {key!r} in lfd run")
+        elif key in RESET_KEYS:
+            _send(launcher, reset=True, reason="key 'r' in lfd run")
 
-    def loop() -> None:
-        import select
-
-        while not done.is_set():
-            ready, _, _ = select.select([fd], [], [], 0.1)
-            if not ready:
-                continue
-            key = sys.stdin.read(1).lower()
-            if key in STOP_KEYS:
-                _send(launcher, reset=False, reason=f"key {key!r} in lfd run")
-            elif key in RESET_KEYS:
-                _send(launcher, reset=True, reason="key 'r' in lfd run")
-
-    tty.setcbreak(fd)
-    thread = threading.Thread(target=loop, name="lfd-run-keys", daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        done.set()
-        thread.join(timeout=1.0)
-        termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+    return single_keys(on_key, "lfd-run-keys")
 
 
 def launch(config: Any, line_filter: Any, quiet: bool = False) -> int:

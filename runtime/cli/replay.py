@@ -38,6 +38,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from runtime.cli.terminal import single_keys
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -194,40 +196,15 @@ def progress_line(prog: Any, width: int = 30) -> str:
     )
 
 
-@contextlib.contextmanager
-def _keyboard(node: Any) -> Iterator[None]:
+def _keyboard(node: Any) -> contextlib.AbstractContextManager[None]:
     """Single keys from a terminal on stdin become node commands (nothing without a TTY)."""
-    if not sys.stdin.isatty():
-        yield
-        return
-    import termios
-    import tty
 
-    fd = sys.stdin.fileno()
-    saved = termios.tcgetattr(fd)
-    done = threading.Event()
+    def on_key(key: str) -> None:
+        command = KEY_COMMANDS.get(key)
+        if command is not None:
+            node.command(command)
 
-    def read_keys() -> None:
-        import select
-
-        while not done.is_set():
-            ready, _, _ = select.select([fd], [], [], 0.1)
-            if not ready:
-                continue
-            key = sys.stdin.read(1)
-            command = KEY_COMMANDS.get(key)
-            if command is not None:
-                node.command(command)
-
-    tty.setcbreak(fd)
-    thread = threading.Thread(target=read_keys, name="replay-keys", daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        done.set()
-        thread.join(timeout=1.0)
-        termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+    return single_keys(on_key, "replay-keys")
 
 
 KEY_COMMANDS = {" ": "toggle", "p": "toggle", "s": "step", ".": "step", "q": "stop"}
