@@ -16,5 +16,7 @@ if ! command -v apt-get >/dev/null 2>&1; then
     exit 0
 fi
 echo "ensure_chromium: installing chromium with apt-get" >&2
-apt-get update -q
-DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium
+if ! { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium; }; then
+    echo "ensure_chromium: apt-get could not install chromium: the web-viewer test will skip" >&2
+fi
+exit 0
