@@ -19,6 +19,9 @@ demonstrations) runs as a separate low-priority process (``nice``) and writes ``
 At the end: the table of the executions' outcomes, ``OUT/demo.json`` and ``OUT/demo.png``
 (planned against measured paths). Progress lines give the stage, the demonstration or
 execution k of n and the elapsed time.
+
+Exit code 0 when every stage ran (an execution that failed or was stopped is a result, in
+the table); 1 when recording a task or the offline evaluation failed.
 """
 
 from __future__ import annotations
@@ -193,8 +196,8 @@ def run(args: argparse.Namespace) -> int:
     (args.out / "demo.json").write_text(json.dumps(data, indent=1))
     figure(executions, args.out / "demo.png")
     clock.say("demo", f"done: {args.out}/demo.json, demo.png, eval/")
-    if any(r["outcome"] != "completed" for r in table):
-        code = max(code, 1)
+    # An execution that failed or was stopped (a fault is a safety stop) is a result, in the
+    # table and demo.json; the exit code says whether every stage of the pipeline ran.
     return code
 
 
