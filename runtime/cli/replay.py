@@ -1,13 +1,16 @@
 """Publish recorded sessions again on the bus with their recorded timing.
 
 ``lfd replay SESSION... [--rate R] [--loop] [--start T] [--end T] [--keys PATTERN ...]
-[--remap FROM=TO ...] [--prefix P] [--paused]``: each SESSION is an MCAP file or a folder of
-them (played in name order, one after the other). The payloads go out exactly as recorded
-on their keys (or remapped ones, under ``--prefix``) at the recorded times divided by
-``--rate`` (2: twice as fast; 0: as fast as the receivers take them, nothing dropped).
+[--remap FROM=TO ...] [--prefix P] [--paused] [--clock log|publish]``: each SESSION is an MCAP
+file or a folder of them (played in name order, one after the other). The payloads go out
+exactly as recorded on their keys (or remapped ones, under ``--prefix``) at the recorded
+times divided by ``--rate`` (2: twice as fast; 0: as fast as the receivers take them,
+nothing dropped).
 ``--start``/``--end`` cut the replay (seconds from its beginning); ``--keys`` selects keys
 (Zenoh key expressions, with or without the prefix: ``master/**``); ``--remap`` moves keys
-(after the prefix: ``master/right=master/left``).
+(after the prefix: ``master/right=master/left``). ``--clock publish`` keeps the publishers'
+stamps instead of the recorder's reception times (the timing the system really had, even
+where the recorder fell behind; see :mod:`runtime.recording.timeline`).
 
 When the replayed keys drive a slave (master poses or servo setpoints) and a slave answers
 on ``{prefix}/slave/{arm}/measured_cp``, the arms first move, collision-free and within
@@ -51,6 +54,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("sessions", nargs="+", type=Path, help="MCAP files or folders of them")
     parser.add_argument("--rate", type=float, default=1.0, help="speed (0: as fast as taken)")
     parser.add_argument("--loop", action="store_true", help="start again after the end")
+    parser.add_argument(
+        "--clock",
+        choices=("log", "publish"),
+        default="log",
+        help="recorded time to keep: the recorder's reception (log) or the stamps (publish)",
+    )
     parser.add_argument("--start", type=float, default=None, metavar="T", help="skip to T s")
     parser.add_argument("--end", type=float, default=None, metavar="T", help="stop at T s")
     parser.add_argument(
@@ -123,6 +132,7 @@ def _params(args: argparse.Namespace) -> dict[str, Any]:
         "sessions": [str(p) for p in args.sessions],
         "rate": args.rate,
         "loop": args.loop,
+        "clock": args.clock,
         "start_s": args.start,
         "end_s": args.end,
         "keys": list(args.keys),

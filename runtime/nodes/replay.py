@@ -73,7 +73,7 @@ from runtime.bus.node import Inbox, Node, Pub
 from runtime.control.easein import available_placements, get_placement
 from runtime.control.interpolation import Limits
 from runtime.recording.player import Player
-from runtime.recording.timeline import Segment, Timeline, load_timeline, parse_remap
+from runtime.recording.timeline import Clock, Segment, Timeline, load_timeline, parse_remap
 
 __all__ = ["DriveTarget", "ReplayNode", "ReplayParams", "drive_targets"]
 
@@ -93,6 +93,9 @@ class ReplayParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     )
     rate: Annotated[float, _f("speed; 0 = as fast as taken", ge=0.0, le=1000.0)] = 1.0
     loop: Annotated[bool, _f("start again after the last message")] = False
+    clock: Annotated[Clock, _f("recorded time kept: 'log' (recorder) or 'publish' (stamps)")] = (
+        "log"
+    )
     start_s: Annotated[float, _f("skip what comes before (s into the replay)", ge=0.0)] | None = (
         None
     )
@@ -198,6 +201,7 @@ class ReplayNode(Node):
             end_s=p.end_s,
             remaps=[parse_remap(r) for r in p.remap],
             prefix=self.keys.prefix,
+            clock=p.clock,
         )
 
     def setup(self) -> None:

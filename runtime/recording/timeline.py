@@ -7,11 +7,22 @@ time offset to publish them at). The messaging shell is :mod:`runtime.nodes.repl
 
 Times
 -----
-Each file is one *segment*. A segment's messages keep their recorded spacing (``log_time``,
-the recorder's reception clock, in file order = reception order; a log time that goes back
-is held at the previous one, so the order is kept); the segments follow each other without a
-gap, in the order the files are given. ``start_s``/``end_s`` cut the whole timeline (seconds
-from its beginning; the times of what is kept still count from the cut).
+Each file is one *segment*. A segment's messages keep their recorded spacing on one of two
+clocks (``clock``):
+
+- ``"log"`` (the default, as ``ros2 bag play``): the recorder's reception clock, in file order
+  = reception order; a log time that goes back is held at the previous one, so the order is
+  kept. Faithful to what the recorder saw, including its own delays: a recorder that fell
+  behind on a loaded machine (its reception lagging the stamps by up to seconds has been
+  measured on the two-core VM) replays that lag as jitter of the input.
+- ``"publish"``: the publishers' own stamps (``stamp_ns``, the MCAP publish time), messages
+  ordered by it. The timing the system really had, whatever the recorder's delays; meaningful
+  when every publisher ran on one host (one monotonic clock), as in ``lfd record``. This is the
+  clock of a deterministic re-run.
+
+The segments follow each other without a gap, in the order the files are given.
+``start_s``/``end_s`` cut the whole timeline (seconds from its beginning; the times of what is
+kept still count from the cut).
 
 Keys
 ----
@@ -36,10 +47,10 @@ from __future__ import annotations
 
 import bisect
 import re
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import msgpack
 
@@ -49,6 +60,7 @@ from runtime.recording.format import FORMAT, RecordingError
 from runtime.recording.reader import RecordedSession, read_session
 
 __all__ = [
+    "Clock",
     "Remap",
     "ReplayMessage",
     "Segment",
@@ -58,6 +70,8 @@ __all__ = [
     "session_files",
 ]
 
+Clock = Literal["log", "publish"]
+"""The recorded time a replay keeps (module docstring)."""
 _CHUNK = re.compile(r"[A-Za-z0-9_*$-][A-Za-z0-9_*$-]*")
 _VERSION_HEAD = b"\xa1v"
 
@@ -197,6 +211,7 @@ def load_timeline(
     end_s: float | None = None,
     remaps: Sequence[Remap] = (),
     prefix: str | None = None,
+    clock: Clock = "log",
 ) -> Timeline:
     """Read recorded sessions into one :class:`Timeline` (see the module docstring).
 
@@ -213,6 +228,9 @@ def load_timeline(
         Key remapping rules, the first that matches wins.
     prefix : str or None
         Output prefix; None keeps each recorded prefix.
+    clock : {"log", "publish"}
+        The recorded time the replay keeps: the recorder's reception or the publishers'
+        stamps (module docstring).
 
     Raises
     ------
@@ -224,6 +242,8 @@ def load_timeline(
             check_prefix(prefix)
         except KeyExprError as exc:
             raise RecordingError(f"prefix: {exc}") from None
+    if clock not in ("log", "publish"):
+        raise RecordingError(f"clock: expected 'log' or 'publish', got {clock!r}")
     if start_s is not None and end_s is not None and end_s < start_s:
         raise RecordingError(f"end ({end_s} s) is before start ({start_s} s)")
     match = _pattern_matcher(keys)
@@ -236,7 +256,7 @@ def load_timeline(
         _check_file(session, rec_prefix, first_prefix, timeline.warnings)
         first_prefix = first_prefix if first_prefix is not None else rec_prefix
         offset_ns = _add_segment(
-            timeline, session, rec_prefix, offset_ns, match, remaps, (start_s, end_s)
+            timeline, session, rec_prefix, offset_ns, match, remaps, (start_s, end_s), clock
         )
     return timeline
 
@@ -249,6 +269,7 @@ def _add_segment(
     match: _PatternMatch,
     remaps: Sequence[Remap],
     window: tuple[float | None, float | None],
+    clock: Clock,
 ) -> int:
     """Append one file's messages; return the timeline offset after it."""
     lo = None if window[0] is None else round(window[0] * 1e9)
@@ -260,7 +281,7 @@ def _add_segment(
     t0: int | None = None
     last = 0
     try:
-        for key, log_ns, _pub, payload in session.messages():
+        for key, log_ns, payload in _timed(session, clock):
             t0 = log_ns if t0 is None else t0
             last = max(last, log_ns - t0)
             t = offset_ns + last
@@ -298,6 +319,20 @@ def _add_segment(
             )
         )
     return offset_ns + last
+
+
+def _timed(session: RecordedSession, clock: Clock) -> Iterator[tuple[str, int, bytes]]:
+    """(key, time on ``clock``, payload) of every message, in the order of that clock."""
+    if clock == "log":
+        for key, log_ns, _pub, payload in session.messages():
+            yield key, log_ns, payload
+        return
+    timed = [
+        (pub, i, key, payload) for i, (key, _log, pub, payload) in enumerate(session.messages())
+    ]
+    timed.sort()
+    for pub, _i, key, payload in timed:
+        yield key, pub, payload
 
 
 def _check_file(

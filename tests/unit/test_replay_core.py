@@ -77,6 +77,28 @@ def test_timeline_keeps_bytes_order_and_spacing(session: tuple[Path, list]) -> N
     assert tl.duration_s == pytest.approx((written[-1][1] - written[0][1]) / 1e9)
 
 
+def test_publish_clock_keeps_the_stamps_not_the_recorders_delays(tmp_path: Path) -> None:
+    """A recorder that fell behind logs late and bunched; the publish clock replays the
+    publishers' own spacing (their stamps) and orders by it."""
+    k, path = Keys("lfd"), tmp_path / "late.mcap"
+    meta = make_session_metadata(node="rec", prefix="lfd", keys=["**"], task="t")
+    stamps = [T0 + i * 5 * MS for i in range(6)]
+    logs = [T0 + 300 * MS + i * MS for i in range(6)]  # 300 ms behind, then 1 ms apart
+    logs[3], logs[4] = logs[4], logs[3]  # and received out of stamp order
+    with SessionWriter(path, meta, keys=k) as w:
+        for i, (stamp, log) in enumerate(zip(stamps, logs, strict=True)):
+            pose = MasterPose(seq=i, stamp_ns=stamp, arm="right", position=(0.01, 0.0, 0.02))
+            w.write(k.master_measured_cp("right"), encode(pose), log)
+    by_log = load_timeline([path])
+    by_stamp = load_timeline([path], clock="publish")
+    assert [m.t_ns for m in by_stamp.messages] == [s - T0 for s in stamps]
+    assert [decode(m.payload, MasterPose).seq for m in by_stamp.messages] == list(range(6))
+    # file order, a log time that goes back held at the one before
+    assert [m.t_ns for m in by_log.messages] == [0, MS, 2 * MS, 4 * MS, 4 * MS, 5 * MS]
+    with pytest.raises(RecordingError, match="clock"):
+        load_timeline([path], clock="wall")  # type: ignore[arg-type]
+
+
 def test_two_files_play_one_after_the_other(tmp_path: Path) -> None:
     a = write_session(tmp_path / "a.mcap", n=4)
     b = write_session(tmp_path / "b.mcap", n=3)
