@@ -27,6 +27,7 @@ therefore done inside :func:`main`, after the provisional signal handlers are in
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import json
 import logging
 import signal
@@ -129,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--spec", required=True, type=Path, help="the node's spec JSON file")
     args = parser.parse_args(argv)
+    faulthandler.enable()  # a crash in native code (PyBullet, Ruckig, Zenoh) leaves its stack
     early: list[int] = []
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda signum, _frame: early.append(signum))

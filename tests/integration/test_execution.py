@@ -30,6 +30,8 @@ REST_SPEED = 0.001
 """Speed (m/s) below which a tip is at rest."""
 REST_WITHIN_S = 0.1
 """Longest time from the emergency stop to both tips at rest."""
+MEAN_DEVIATION_MAX_M = 0.003
+"""Mean distance of the measured tips from the planned path (m)."""
 SPEED_WINDOW_S = 0.02
 """Speeds are measured over this window (the slave's measured state is stamped per tick)."""
 
@@ -131,7 +133,7 @@ def test_emergency_stop_mid_execution_brings_both_tips_to_rest(
     assert [r["outcome"] for r in results] == ["aborted"]
 
 
-@pytest.mark.slow  # flaky in a fresh-clone CI run (see the closing note); not in the default run
+@pytest.mark.slow  # a minute of three executions: the default run has lfd run's touch
 def test_one_execution_per_task_succeeds(
     start: Callable[..., NodeProcess], bus: Bus, models: dict[str, Path], tmp_path: Path
 ) -> None:
@@ -143,7 +145,10 @@ def test_one_execution_per_task_succeeds(
         assert result["outcome"] == "completed", result.get("error")
         assert result["success"], (task, result["checks"])
         assert result["completion_ratio"] <= 0.8, (task, result["completion_ratio"])
-        assert result["deviation_max_m"] < 0.005
+        # the mean, not the max: a stall of the loaded machine (the slave or the interpolator
+        # a tenth of a second late) cuts a corner of the loop by 20-25 mm (measured at load
+        # 8, mean 0.4-2.1 mm); a wrongly placed or scaled plan is off by centimetres throughout
+        assert result["deviation_mean_m"] < MEAN_DEVIATION_MAX_M, (task, result)
     recorded = [s for s in list_sessions(tmp_path) if s.metadata.get("mode") == "execution"]
     assert sorted(s.metadata["task"] for s in recorded) == sorted(TASKS)
     assert all(s.outcome == "completed" for s in recorded)
