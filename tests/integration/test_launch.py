@@ -349,7 +349,6 @@ def test_restart_policy_restarts_up_to_the_limit(
     assert (tmp_path / "out" / "flaky.log").read_text().count("--- restart") == 2
 
 
-@pytest.mark.slow  # flaky in a fresh-clone CI run (see the closing note); not in the default run
 def test_sigint_to_the_launcher_leaves_no_process(
     tmp_path: Path, launches: Callable[..., Proc]
 ) -> None:
@@ -370,9 +369,13 @@ def test_sigint_to_the_launcher_leaves_no_process(
     endpoint = json.loads((tmp_path / "out" / "endpoint.json").read_text())
     assert endpoint["prefix"] == "test/sys" and endpoint["pid"] == launcher.proc.pid
     with zenoh.open(ZenohSection(connect=endpoint["connect"]).to_zenoh_config()) as session:
-        replies = session.liveliness().get("test/sys/alive/*", timeout=5.0)
-        alive = sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok)
-    assert alive == ["a", "b", "c"]
+
+        def alive() -> bool:  # the tokens reach a session a moment after it connects
+            replies = session.liveliness().get("test/sys/alive/*", timeout=2.0)
+            names = sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok)
+            return names == ["a", "b", "c"]
+
+        wait_until(alive, 15, "the three nodes' liveliness tokens through endpoint.json")
     launcher.signal(signal.SIGINT)
     assert launcher.wait() == 0, launcher.text
     assert "stopped by SIGINT" in launcher.text
