@@ -27,12 +27,15 @@ key                                       message             publisher -> subsc
 ========================================  ==================  ==============================
 
 ``arm`` is ``"right"`` or ``"left"``; node names match ``[A-Za-z0-9][A-Za-z0-9_-]*`` and
-must not be ``operating_state``. See docs/protocol.md.
+must not be ``operating_state``. :meth:`Keys.decode` is the one decode path of received
+payloads: a message whose ``arm`` is not the arm of its per-arm key is refused
+(``key_mismatch``). See docs/protocol.md.
 """
 
 from __future__ import annotations
 
 import re
+from typing import Any
 
 from runtime.bus.messages import (
     ARMS,
@@ -42,6 +45,7 @@ from runtime.bus.messages import (
     Heartbeat,
     MasterPose,
     Message,
+    MessageError,
     OperatingState,
     PlannerSelect,
     PlannerStatus,
@@ -53,6 +57,7 @@ from runtime.bus.messages import (
     SlaveState,
     Stats,
     TrajectoryMsg,
+    decode,
 )
 
 DEFAULT_PREFIX = "lfd"
@@ -270,6 +275,49 @@ class Keys:
             return _PER_NODE_TYPES.get(head)
         return None
 
+    def arm_of(self, key: str) -> str | None:
+        """The arm a concrete per-arm ``key`` names (``master/{arm}/...``,
+        ``slave/{arm}/...``), else None."""
+        rest = self.relative(key)
+        if rest is None:
+            return None
+        parts = rest.split("/")
+        if len(parts) == 3 and parts[0] in _ARM_HEADS and parts[1] in ARMS:
+            return parts[1]
+        return None
+
+    def decode(
+        self, key: str, payload: bytes | bytearray | memoryview, expected: Any = None
+    ) -> Message:
+        """Decode and validate a ``payload`` received on the concrete ``key``: the one decode
+        path of every node (:meth:`runtime.bus.node.Node.subscribe`, the recorder, the
+        rerun bridge, the recording reader).
+
+        :func:`runtime.bus.messages.decode` with ``expected`` (default: the key's
+        :meth:`message_type`), then the key and the payload must agree: a message whose
+        ``arm`` differs from the arm its per-arm key names (a MasterPose with
+        ``arm="left"`` on ``master/right/measured_cp``) raises ``key_mismatch``.
+
+        Raises
+        ------
+        MessageError
+            With ``reason`` in :data:`runtime.bus.messages.REASONS`.
+        """
+        if expected is None:
+            expected = self.message_type(key)
+        msg = decode(payload, expected)
+        arm = getattr(msg, "arm", None)
+        if arm is not None:
+            key_arm = self.arm_of(key)
+            if key_arm is not None and key_arm != arm:
+                raise MessageError(
+                    "key_mismatch",
+                    f"{type(msg).__name__}.arm: payload arm {arm!r} on {key!r}, a key of "
+                    f"arm {key_arm!r}",
+                    f"{type(msg).__name__}.arm",
+                )
+        return msg
+
     def reply_type(self, key: str) -> type[Message] | None:
         """Reply message class of a queryable ``key`` (``planner/plan``, ``planner/select``,
         ``planner/status``)."""
@@ -277,6 +325,7 @@ class Keys:
         return _REPLY_TYPES.get(rest) if rest is not None else None
 
 
+_ARM_HEADS = frozenset({"master", "slave"})
 _SLAVE_TYPES: dict[str, type[Message]] = {
     "servo_cp": Setpoint,
     "setpoint_cp": Setpoint,

@@ -153,8 +153,11 @@ REASONS = (
     "not_finite",
     "bad_length",
     "bad_value",
+    "key_mismatch",
 )
-"""Every value of :attr:`MessageError.reason`, in the order :func:`decode` checks them."""
+"""Every value of :attr:`MessageError.reason`, in the order :func:`decode` checks them
+(``key_mismatch``, checked last by :meth:`runtime.bus.keys.Keys.decode`: a valid message on
+a key that names another arm)."""
 
 log = logging.getLogger(__name__)
 

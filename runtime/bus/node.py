@@ -43,11 +43,13 @@ Lifecycle (:meth:`Node.main`)
 Subscriptions
 -------------
 Zenoh calls the node's callback on its own thread; the callback decodes and validates the
-payload (:func:`runtime.bus.messages.decode`) and only enqueues the message. Decoding there means
-the control loop receives ready-made messages and that an invalid payload is counted on
-arrival even if the node never reads that inbox. An invalid payload (not msgpack, wrong kind,
-missing field, NaN, ...) is counted by a :class:`~runtime.bus.messages.RejectCounter` under its key
-and reason, logged with rate limiting, and dropped; the node never dies on it.
+payload (:meth:`runtime.bus.keys.Keys.decode`: the message, then its agreement with the key,
+e.g. a MasterPose's ``arm`` with the arm of ``master/{arm}/measured_cp``) and only enqueues
+the message. Decoding there means the control loop receives ready-made messages and that an
+invalid payload is counted on arrival even if the node never reads that inbox. An invalid
+payload (not msgpack, wrong kind, missing field, NaN, another arm than the key's, ...) is
+counted by a :class:`~runtime.bus.messages.RejectCounter` under its key and reason, logged
+with rate limiting, and dropped; the node never dies on it.
 
 - ``mode="latest"``: a ring of one. :attr:`Inbox.latest` is the newest valid message (sticky),
   :meth:`Inbox.take` returns it once. Overwritten unread messages count as ``dropped``. For
@@ -663,11 +665,11 @@ class Node:
         """
         session = self._require_session()
         inbox: Inbox[M] = Inbox(key, msg_type, mode, self.stopping)
-        rejects = self.rejects
+        rejects, keys = self.rejects, self.keys
 
         def on_sample(sample: zenoh.Sample) -> None:
             try:
-                msg = decode(sample.payload.to_bytes(), msg_type)
+                msg = keys.decode(str(sample.key_expr), sample.payload.to_bytes(), msg_type)
             except MessageError as exc:
                 rejects.record(str(sample.key_expr), exc)
                 return

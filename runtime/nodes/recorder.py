@@ -66,7 +66,7 @@ import msgspec
 import zenoh
 from msgspec import Meta
 
-from runtime.bus.messages import MessageError, SessionEvent, decode
+from runtime.bus.messages import MessageError, SessionEvent
 from runtime.bus.node import Node, RawInbox, RawSample, params_as_dict
 from runtime.recording import RecordingError, SessionWriter, make_session_metadata
 from runtime.recording.format import COMPRESSIONS
@@ -270,7 +270,7 @@ class RecorderNode(Node):
         if not self.params.split_on_events:
             return self._write_event(sample)
         try:
-            event = decode(sample.payload, SessionEvent)
+            event = self.keys.decode(sample.key, sample.payload, SessionEvent)
         except MessageError as exc:
             self.rejects.record(sample.key, exc)
             return self._write_event(sample)

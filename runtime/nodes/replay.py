@@ -67,7 +67,6 @@ from runtime.bus.messages import (
     ReplayControl,
     Setpoint,
     SlaveState,
-    decode,
 )
 from runtime.bus.node import Inbox, Node, Pub
 from runtime.control.easein import available_placements, get_placement
@@ -161,7 +160,7 @@ def drive_targets(timeline: Timeline, segment: Segment, keys: Any) -> list[Drive
         if kind is None:
             continue
         try:
-            decoded = decode(msg.payload, kind)
+            decoded = keys.decode(msg.out_key, msg.payload, kind)
         except MessageError:
             continue
         found[msg.out_key] = DriveTarget(

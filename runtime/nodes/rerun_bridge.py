@@ -31,7 +31,7 @@ import msgspec
 import zenoh
 from msgspec import Meta
 
-from runtime.bus.messages import ARMS, MessageError, decode
+from runtime.bus.messages import ARMS, MessageError
 from runtime.bus.node import Node, RawInbox
 
 RARE_KEYS = (
@@ -169,7 +169,7 @@ class RerunBridgeNode(Node):
 
     def _add(self, key: str, payload: bytes) -> None:
         try:
-            msg = decode(payload, self.keys.message_type(key))
+            msg = self.keys.decode(key, payload)
         except MessageError as exc:
             self.rejects.record(key, exc)
             return

@@ -253,7 +253,10 @@ class RecordedSession:
             if key not in types:
                 types[key] = keys_builder.message_type(key) if keys_builder else None
             try:
-                msg = decode(rec.payload, types[key])
+                if keys_builder is None:
+                    msg = decode(rec.payload, types[key])
+                else:
+                    msg = keys_builder.decode(key, rec.payload, types[key])
             except MessageError as exc:
                 if on_error == "raise":
                     raise RecordingError(

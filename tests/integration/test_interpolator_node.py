@@ -19,6 +19,7 @@ from teleop_procs import MasterStreamer
 from runtime.bus.keys import Keys
 from runtime.bus.messages import (
     FaultEvent,
+    MasterPose,
     OperatingState,
     Setpoint,
     Stats,
@@ -155,6 +156,7 @@ def test_malformed_payloads_are_counted_and_the_node_keeps_working(
     fields = {"v": 1, "kind": "master_pose", "seq": 0, "stamp_ns": 1, "arm": "right"}
     pub.put(msgpack.packb({**fields, "position": [0.0, float("nan"), 0.0]}))
     pub.put(encode(Setpoint(arm="right", position=(0.0, 0.0, 0.0))))  # wrong kind
+    pub.put(encode(MasterPose(arm="left", position=(0.0, 0.0, 0.0))))  # the key's arm is right
 
     def counted() -> bool:
         c = stats[-1].counters if stats else {}
@@ -162,9 +164,10 @@ def test_malformed_payloads_are_counted_and_the_node_keeps_working(
             c.get(f"rejected.not_msgpack[{key}]", 0) == 1
             and c.get(f"rejected.not_finite[{key}]", 0) == 1
             and c.get(f"rejected.wrong_kind[{key}]", 0) == 1
+            and c.get(f"rejected.key_mismatch[{key}]", 0) == 1
         )
 
-    wait_until(counted, 10, "the three rejections counted in Stats")
+    wait_until(counted, 10, "the four rejections counted in Stats")
     assert not right, "no setpoint from rejected input"
     assert proc.proc.poll() is None and bus.is_alive("interp")
     streamer = MasterStreamer(bus, lambda t: {"right": circle(t)}).start()

@@ -23,6 +23,7 @@ from runtime.bus.messages import (
     FaultEvent,
     OperatingState,
     SessionEvent,
+    Setpoint,
     SlaveState,
     Stats,
     encode,
@@ -273,6 +274,8 @@ def test_malformed_setpoints_are_counted_and_the_node_keeps_running(
          "position": [0.0, float("nan"), 0.0]}
     )  # fmt: skip
     servo.put(nan_setpoint)
+    # a valid setpoint of the left arm on the right arm's key must not drive the right arm
+    servo.put(encode(Setpoint(arm="left", position=tuple(RIGHT + np.array([0.0, 0.0, 0.02])))))
     key = keys.slave_servo_cp("right")
 
     def counted() -> bool:
@@ -280,9 +283,10 @@ def test_malformed_setpoints_are_counted_and_the_node_keeps_running(
         return (
             c.get(f"rejected.not_msgpack[{key}]", 0) >= 1
             and c.get(f"rejected.not_finite[{key}]", 0) >= 1
+            and c.get(f"rejected.key_mismatch[{key}]", 0) >= 1
         )
 
-    wait_until(counted, 10, "both rejections counted in Stats")
+    wait_until(counted, 10, "the three rejections counted in Stats")
     n0, t0 = len(states["right"]), time.monotonic()
     wait_until(lambda: time.monotonic() - t0 > 1.0, 3, "one second")
     rate = (len(states["right"]) - n0) / (time.monotonic() - t0)

@@ -11,6 +11,7 @@ from runtime.bus.messages import (
     FaultEvent,
     Heartbeat,
     MasterPose,
+    MessageError,
     OperatingState,
     PlannerSelect,
     PlanReply,
@@ -20,6 +21,7 @@ from runtime.bus.messages import (
     SlaveState,
     Stats,
     TrajectoryMsg,
+    encode,
 )
 
 K = Keys()
@@ -145,3 +147,50 @@ def test_message_type_of_keys_without_a_message(key: str) -> None:
 def test_relative() -> None:
     assert K.relative("lfd/session/event") == "session/event"
     assert K.relative("other/session/event") is None
+
+
+@pytest.mark.parametrize("prefix", ["lfd", "master/right"])
+def test_arm_of(prefix: str) -> None:
+    k = Keys(prefix)
+    assert k.arm_of(k.master_measured_cp("left")) == "left"
+    assert k.arm_of(k.slave_servo_cp("right")) == "right"
+    assert k.arm_of(k.slave_measured_cp("left")) == "left"
+    assert k.arm_of(k.stats("right")) is None  # a node named "right" is not an arm
+    assert k.arm_of(k.operating_state("right")) is None
+    assert k.arm_of("elsewhere/master/right/measured_cp") is None
+
+
+@pytest.mark.parametrize(
+    ("key", "msg"),
+    [
+        (K.master_measured_cp("right"), MasterPose(arm="left", position=(0.0, 0.0, 0.0))),
+        (K.slave_servo_cp("right"), Setpoint(arm="left", position=(0.0, 0.0, 0.0))),
+        (K.slave_setpoint_cp("left"), Setpoint(arm="right", position=(0.0, 0.0, 0.0))),
+        (
+            K.slave_measured_cp("left"),
+            SlaveState(
+                arm="right",
+                position=(0.0, 0.0, 0.0),
+                joint_positions=(0.0, 0.0, 0.0),
+                joint_velocities=(0.0, 0.0, 0.0),
+                setpoint_position=(0.0, 0.0, 0.0),
+                operating_state="ENABLED",
+            ),
+        ),
+    ],
+)
+def test_decode_refuses_a_payload_of_another_arm(key: str, msg: object) -> None:
+    payload = encode(msg)
+    with pytest.raises(MessageError) as exc:
+        K.decode(key, payload)
+    assert exc.value.reason == "key_mismatch"
+    assert key in str(exc.value) and "arm" in str(exc.value)
+    other = key.replace("right", "@").replace("left", "right").replace("@", "left")
+    assert K.decode(other, payload) == msg  # the same payload on its own arm's key decodes
+
+
+def test_decode_checks_the_kind_of_the_key() -> None:
+    payload = encode(Setpoint(arm="right", position=(0.0, 0.0, 0.0)))
+    with pytest.raises(MessageError) as exc:
+        K.decode(K.master_measured_cp("right"), payload)
+    assert exc.value.reason == "wrong_kind"

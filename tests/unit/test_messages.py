@@ -307,7 +307,8 @@ def test_decode_error(reason: str, payload: bytes, field: str | None) -> None:
 
 
 def test_every_reason_is_tested() -> None:
-    tested = {r for r, _, _ in DECODE_ERRORS} | {"wrong_kind"}
+    # wrong_kind: below; key_mismatch: tests/unit/test_keys.py (Keys.decode)
+    tested = {r for r, _, _ in DECODE_ERRORS} | {"wrong_kind", "key_mismatch"}
     assert tested == set(REASONS)
 
 
