@@ -15,6 +15,7 @@ from typing import Any, ClassVar, Self
 import numpy as np
 
 from runtime.planning import (
+    MAX_STEPS,
     Demonstration,
     Planner,
     Trajectory,
@@ -30,7 +31,7 @@ class MeanPlanner(Planner):
     Parameters
     ----------
     n_steps : int, default 200
-        Number of samples N of the planned trajectory (>= 2).
+        Number of samples N of the planned trajectory (2 to MAX_STEPS = 100 000).
 
     Attributes
     ----------
@@ -43,10 +44,15 @@ class MeanPlanner(Planner):
     """
 
     name = "mean"
+    state_spec: ClassVar[dict[str, str]] = {
+        "states_": "float[n_steps,D]",
+        "duration_": "float",
+        "n_features_": "int=K",
+    }
     uses_initial_condition: ClassVar[bool] = False
 
     def __init__(self, n_steps: int = 200) -> None:
-        self.n_steps = check_number("n_steps", n_steps, low=2, integer=True)
+        self.n_steps = check_number("n_steps", n_steps, low=2, high=MAX_STEPS, integer=True)
 
     def fit(self, demos: Sequence[Demonstration]) -> Self:
         """Average the time-normalised demonstrations.

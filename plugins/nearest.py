@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any, Self
+from typing import Any, ClassVar, Self
 
 import numpy as np
 
 from runtime.planning import (
+    MAX_STEPS,
     Demonstration,
     Planner,
     Trajectory,
@@ -30,7 +31,7 @@ class NearestPlanner(Planner):
     Parameters
     ----------
     n_steps : int, default 200
-        Number of samples N of the planned trajectory (>= 2).
+        Number of samples N of the planned trajectory (2 to MAX_STEPS = 100 000).
 
     Attributes
     ----------
@@ -47,9 +48,16 @@ class NearestPlanner(Planner):
     """
 
     name = "nearest"
+    state_spec: ClassVar[dict[str, str]] = {
+        "initial_conditions_": "float[M,K]",
+        "states_": "float[M,n_steps,D]",
+        "durations_": "float[M]",
+        "n_features_": "int=K",
+        "n_dims_": "int=D",
+    }
 
     def __init__(self, n_steps: int = 200) -> None:
-        self.n_steps = check_number("n_steps", n_steps, low=2, integer=True)
+        self.n_steps = check_number("n_steps", n_steps, low=2, high=MAX_STEPS, integer=True)
 
     def fit(self, demos: Sequence[Demonstration]) -> Self:
         """Store the time-normalised demonstrations.

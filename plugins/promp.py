@@ -22,11 +22,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any, Self
+from typing import Any, ClassVar, Self
 
 import numpy as np
 
 from runtime.planning import (
+    MAX_STEPS,
     Demonstration,
     Planner,
     Trajectory,
@@ -88,13 +89,17 @@ def fit_weights(phi: np.ndarray, states: np.ndarray, ridge: float) -> np.ndarray
     return w
 
 
+MAX_BASIS = 10_000
+"""Upper bound of ``n_basis`` (the basis matrix is n_steps x n_basis)."""
+
+
 class ProMPPlanner(Planner):
     """ProMP conditioned on the initial condition: Gaussian over RBF weights and xi_ini.
 
     Parameters
     ----------
     n_basis : int, default 20
-        Number of normalised Gaussian basis functions B (>= 2).
+        Number of normalised Gaussian basis functions B (2 to MAX_BASIS = 10 000).
     width : float, default 1.0
         Standard deviation of each basis function, as a multiple of the spacing between
         centres 1 / (B - 1) (> 0).
@@ -104,7 +109,7 @@ class ProMPPlanner(Planner):
         Regularisation of Sigma_ini relative to its mean eigenvalue tr(Sigma_ini) / K
         (>= 0); larger values shrink the plan towards the mean trajectory.
     n_steps : int, default 200
-        Number of samples N of the planned trajectory (>= 2).
+        Number of samples N of the planned trajectory (2 to MAX_STEPS = 100 000).
 
     Attributes
     ----------
@@ -130,6 +135,17 @@ class ProMPPlanner(Planner):
     """
 
     name = "promp"
+    state_spec: ClassVar[dict[str, str]] = {
+        "basis_": "float[n_steps,n_basis]",
+        "std_": "float[n_steps,D]",
+        "mu_w_": "float[n_basis*D]",
+        "mu_ini_": "float[K]",
+        "gain_": "float[n_basis*D,K]",
+        "ic_weights_": "float[M,K]",
+        "duration_": "float",
+        "n_features_": "int=K",
+        "n_dims_": "int=D",
+    }
 
     def __init__(
         self,
@@ -139,11 +155,11 @@ class ProMPPlanner(Planner):
         reg: float = 1e-3,
         n_steps: int = 200,
     ) -> None:
-        self.n_basis = check_number("n_basis", n_basis, low=2, integer=True)
+        self.n_basis = check_number("n_basis", n_basis, low=2, high=MAX_BASIS, integer=True)
         self.width = check_number("width", width, low=0.0, low_open=True)
         self.ridge = check_number("ridge", ridge, low=0.0)
         self.reg = check_number("reg", reg, low=0.0)
-        self.n_steps = check_number("n_steps", n_steps, low=2, integer=True)
+        self.n_steps = check_number("n_steps", n_steps, low=2, high=MAX_STEPS, integer=True)
 
     def fit(self, demos: Sequence[Demonstration]) -> Self:
         """Fit the joint Gaussian over [w; xi_ini].

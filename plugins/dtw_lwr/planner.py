@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any, Self
+from typing import Any, ClassVar, Self
 
 import numpy as np
 
 from runtime.planning import (
+    MAX_STEPS,
     Demonstration,
     Planner,
     Trajectory,
@@ -89,7 +90,7 @@ class DTWLWRPlanner(Planner):
     Parameters
     ----------
     n_steps : int, default 200
-        Number N of reference steps, and of steps of every plan (>= 3).
+        Number N of reference steps, and of steps of every plan (3 to MAX_STEPS = 100 000).
     d : float, "cv" or "diameter", default "cv"
         Kernel radius of eq. 7 in the units of the initial condition (> 0). ``"cv"``: chosen
         by leave-one-out among :func:`.tuning.radius_grid` (from close to nearest-neighbour
@@ -204,6 +205,38 @@ class DTWLWRPlanner(Planner):
     """
 
     name = "dtw_lwr"
+    state_spec: ClassVar[dict[str, str]] = {
+        "reference_": "float[n_steps,2*D]",
+        "paths_": "arrays[int[*,2]]",
+        "tau_": "float[M,n_steps]",
+        "normalised_": "float[M,n_steps,D]",
+        "lwr_states_": "float[M,n_steps,D]",
+        "initial_conditions_": "float[M,K]",
+        "durations_": "float[M]",
+        "dtw_costs_": "float[M]",
+        "time_step_": "float",
+        "n_iter_": "int",
+        "converged_": "bool",
+        "shifts_": "list[float]",
+        "kept_": "int[M]",
+        "dropped_": "list[str]",
+        "phase_": "float[n_steps]",
+        "d_": "float",
+        "reg_": "float",
+        "blend_": "float[n_steps]",
+        "cv_d_grid_": "float[A]",
+        "cv_reg_grid_": "float[B]",
+        "cv_errors_": "float[A,B]",
+        "blend_flat_": "float[n_steps*D]",
+        "mu_ini_": "float[K]",
+        "centred_": "float[M,K]",
+        "precision_": "float[K,K]",
+        "gain_": "float[M,K]",
+        "ic_radius_": "float",
+        "mean_flat_": "float[n_steps*D]",
+        "slope_": "float[K,n_steps*D]",
+        "duration_all_": "float",
+    }
 
     def __init__(
         self,
@@ -222,7 +255,7 @@ class DTWLWRPlanner(Planner):
         sign: str = "plus",
         blend: bool = True,
     ) -> None:
-        self.n_steps = check_number("n_steps", n_steps, low=3, integer=True)
+        self.n_steps = check_number("n_steps", n_steps, low=3, high=MAX_STEPS, integer=True)
         self.d = check_choice("d", d, ("cv", "diameter"), low_open=True)
         self.max_iter = check_number("max_iter", max_iter, low=1, integer=True)
         self.tol = check_number("tol", tol, low=0.0)

@@ -11,6 +11,7 @@ demonstrations through ``lfd.demos``). The contract's public names are importabl
 
 from runtime.planning.contract import (
     ENTRY_POINT_GROUP,
+    MAX_STEPS,
     MODEL_FORMAT,
     MODEL_FORMAT_VERSION,
     Demonstration,
@@ -33,6 +34,7 @@ from runtime.planning.contract import (
 
 __all__ = [
     "ENTRY_POINT_GROUP",
+    "MAX_STEPS",
     "MODEL_FORMAT",
     "MODEL_FORMAT_VERSION",
     "Demonstration",

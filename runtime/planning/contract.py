@@ -29,9 +29,20 @@ from typing import Any, ClassVar, Self
 
 import numpy as np
 
+from runtime.planning.statespec import StateSpecError, check_state
+
 ENTRY_POINT_GROUP = "lfd.planners"
 MODEL_FORMAT = "lfd-planner"
 MODEL_FORMAT_VERSION = 1
+MAX_MODEL_BYTES = 512 * 2**20
+"""Largest model file :meth:`Planner.load` reads, and largest total size of its arrays."""
+MAX_MODEL_ARRAYS = 100_000
+"""Most arrays a model file may hold."""
+MAX_HEADER_BYTES = 4 * 2**20
+"""Largest JSON header of a model file."""
+MAX_STEPS = 100_000
+"""Upper bound of every planner's ``n_steps`` (the memory of a plan and of a fit follows it)."""
+_HEADER_KEYS = frozenset({"format", "format_version", "planner", "params", "state", "metadata"})
 
 
 class PlanningError(ValueError):
@@ -263,6 +274,10 @@ class Planner:
     #: False for a baseline that ignores the initial condition by design (e.g. the mean):
     #: the conformance check then asks for the demonstrations' mean instead of reproduction.
     uses_initial_condition: ClassVar[bool] = True
+    #: The learned attributes a model file may set, with their types and shapes (see
+    #: :mod:`runtime.planning.statespec`); None (a planner that declares nothing): any
+    #: attribute with a trailing underscore that is not an attribute of the class.
+    state_spec: ClassVar[dict[str, str] | None] = None
     model_metadata: dict[str, Any]  # set by :meth:`load`: the ``metadata`` given to save
 
     # -- parameters ---------------------------------------------------------------------
@@ -382,17 +397,24 @@ class Planner:
     def load(path: str | Path) -> Planner:
         """Load a planner saved by :meth:`save`; the planner's class comes from the registry.
 
+        The file is bounded (:data:`MAX_MODEL_BYTES`, :data:`MAX_MODEL_ARRAYS`,
+        :data:`MAX_HEADER_BYTES`, checked before anything is read) and the learned state is
+        checked against the planner class's :attr:`state_spec`: only declared attributes,
+        with their dtypes and consistent shapes (a key ``"plan"`` cannot replace the method).
+
         Raises
         ------
         FileNotFoundError
             When ``path`` does not exist.
         PlanningError
-            When the file is not a planner model (not an ``.npz``, no or bad JSON header,
-            another format or version, missing arrays).
+            When the file is not a planner model (not a regular file, too large, not an
+            ``.npz``, no or bad JSON header, another format or version, missing, undeclared
+            or misshapen arrays).
         """
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"{path}: no such model file")
+        _check_model_file(path)
         try:
             data = np.load(path, allow_pickle=False)
         except (OSError, ValueError, zipfile.BadZipFile) as exc:
@@ -403,19 +425,79 @@ class Planner:
         with data:
             header = _read_header(path, data)
             planner = get_planner(header["planner"], **header["params"])
-            for key, value in header["state"].items():
-                if isinstance(value, dict) and "__array_list__" in value:
-                    names = [f"{key}{i:04d}" for i in range(value["__array_list__"])]
-                    missing = [n for n in names if n not in data.files]
-                    if missing:
-                        raise PlanningError(f"{path}: missing array(s) {', '.join(missing)}")
-                    value = [data[n] for n in names]
+            state = _read_state(path, data, header["state"])
+            _check_learned_state(path, planner, state)
+            for key, value in state.items():
                 setattr(planner, key, value)
-            for key in data.files:
-                if key != "__header__" and key.endswith("_"):
-                    setattr(planner, key, data[key])
             planner.model_metadata = dict(header.get("metadata") or {})
         return planner
+
+
+def _check_model_file(path: Path) -> None:
+    """Refuse, before reading it, a model file that is not a bounded zip of bounded arrays."""
+    if not path.is_file():
+        raise PlanningError(f"{path}: not a planner model (not a regular file)")
+    size = path.stat().st_size
+    if size > MAX_MODEL_BYTES:
+        raise PlanningError(f"{path}: {size} bytes, larger than a model may be ({MAX_MODEL_BYTES})")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            infos = archive.infolist()
+    except (OSError, zipfile.BadZipFile, ValueError):
+        return  # np.load says what it is
+    if len(infos) > MAX_MODEL_ARRAYS:
+        raise PlanningError(f"{path}: {len(infos)} arrays, more than {MAX_MODEL_ARRAYS}")
+    total = sum(info.file_size for info in infos)
+    if total > MAX_MODEL_BYTES:
+        raise PlanningError(
+            f"{path}: arrays of {total} bytes once unpacked, more than {MAX_MODEL_BYTES}"
+        )
+    header = next((i for i in infos if i.filename == "__header__.npy"), None)
+    if header is not None and header.file_size > MAX_HEADER_BYTES:
+        raise PlanningError(f"{path}: header of {header.file_size} bytes, more than allowed")
+
+
+def _read_state(path: Path, data: Any, declared: dict[str, Any]) -> dict[str, Any]:
+    """Every learned attribute of the file: JSON values, lists of arrays and arrays."""
+    files = set(data.files)
+    state: dict[str, Any] = {}
+    listed: set[str] = set()
+    for key, value in declared.items():
+        if isinstance(value, dict) and "__array_list__" in value:
+            n = value["__array_list__"]
+            if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= len(files):
+                raise PlanningError(
+                    f"{path}: state {key!r}: a list of {n!r} arrays, but the file holds "
+                    f"{len(files)}"
+                )
+            names = [f"{key}{i:04d}" for i in range(n)]
+            missing = [m for m in names if m not in files]
+            if missing:
+                raise PlanningError(f"{path}: missing array(s) {', '.join(missing[:5])}")
+            listed.update(names)
+            value = [data[m] for m in names]
+        state[key] = value
+    for key in sorted(files - listed - {"__header__"}):
+        if key in state:
+            raise PlanningError(f"{path}: {key!r} is both an array and a header value")
+        state[key] = data[key]
+    return state
+
+
+def _check_learned_state(path: Path, planner: Planner, state: dict[str, Any]) -> None:
+    """Only learned attributes, and (with a ``state_spec``) exactly the declared ones."""
+    cls = type(planner)
+    for key in state:
+        if not key.endswith("_") or key.startswith("_") or hasattr(cls, key):
+            raise PlanningError(
+                f"{path}: {key!r} is not a learned attribute of {cls.__name__} (learned "
+                "attributes end with '_' and are not attributes of the class)"
+            )
+    if cls.state_spec is not None:
+        try:
+            check_state(str(path), cls.state_spec, state, planner.get_params())
+        except StateSpecError as exc:
+            raise PlanningError(str(exc)) from None
 
 
 def _read_header(path: Path, data: Any) -> dict[str, Any]:
@@ -429,6 +511,9 @@ def _read_header(path: Path, data: Any) -> dict[str, Any]:
     if not isinstance(header, dict) or header.get("format") != MODEL_FORMAT:
         fmt = header.get("format") if isinstance(header, dict) else header
         raise PlanningError(f"{path}: format {fmt!r} is not a model")
+    unknown = sorted(str(k) for k in header if k not in _HEADER_KEYS)
+    if unknown:
+        raise PlanningError(f"{path}: unknown header key(s) {', '.join(unknown)}")
     if header.get("format_version") != MODEL_FORMAT_VERSION:
         raise PlanningError(
             f"{path}: model format version {header.get('format_version')!r}, "
