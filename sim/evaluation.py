@@ -91,6 +91,26 @@ def parse_params(items: list[str], planners: list[str]) -> dict[str, dict[str, A
         raise SystemExit(f"lfd eval: {exc}") from None
 
 
+def check_outputs_and_params(
+    args: argparse.Namespace, planners: list[str], params: dict[str, dict[str, Any]]
+) -> str | None:
+    """What is wrong with ``--out`` or a planner's ``--param`` values, found before the
+    computation (a planner validates its parameters when it is built), or None."""
+    from runtime.launch.paths import output_dir_problem
+    from runtime.planning import get_planner
+
+    if args.out is not None:
+        problem = output_dir_problem(args.out)
+        if problem is not None:
+            return f"--out: {problem}"
+    for name in planners:
+        try:
+            get_planner(name, **params.get(name, {}))
+        except ValueError as exc:
+            return f"--param {name}: {exc}"
+    return None
+
+
 def task_success_fn(task: str, return_tolerance: float | None = None):
     """A success function for :func:`runtime.planning.evaluation.leave_one_out` on ``task``.
 
@@ -342,6 +362,10 @@ def run(args: argparse.Namespace) -> int:
         print("lfd eval: --n-demos must be at least 3 (leave-one-out on 2+)", file=sys.stderr)
         return 2
     params = parse_params(args.param, planners)
+    problem = check_outputs_and_params(args, planners, params)
+    if problem is not None:
+        print(f"lfd eval: {problem}", file=sys.stderr)
+        return 2
 
     def progress(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
@@ -393,6 +417,8 @@ def run(args: argparse.Namespace) -> int:
         "letters_dir": str(letters_dir) if letters_dir else None,
         "wall_s": time.perf_counter() - started,
     }
+    wrote = write_outputs(args, payload, artefacts, params) if args.out is not None else None
+    # the files first: a reader of stdout that goes away (``lfd eval | head``) loses nothing
     print(task_table(results))
     print()
     print(tuning_table(results))
@@ -403,17 +429,24 @@ def run(args: argparse.Namespace) -> int:
     if letters:
         print()
         print(letters_table(letters))
-    if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "eval.json").write_text(json.dumps(payload, indent=2, default=float))
-        figures: list[Path] = []
-        if not args.no_figures:
-            from sim.figures import write_figures
-
-            figures = write_figures(args.out, artefacts, params)
-        report = write_report(args.out, payload, figures)
-        from sim.eval_rerun import write_rrd
-
-        rrd = write_rrd(args.out, artefacts, params)
-        print(f"\nwrote {args.out / 'eval.json'}, {report}, {rrd} and {len(figures)} figure(s)")
+    if wrote is not None:
+        print(f"\n{wrote}")
     return 0
+
+
+def write_outputs(
+    args: argparse.Namespace, payload: dict[str, Any], artefacts: Any, params: dict[str, Any]
+) -> str:
+    """Write eval.json, the report, the figures and the Rerun file; return what was written."""
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "eval.json").write_text(json.dumps(payload, indent=2, default=float))
+    figures: list[Path] = []
+    if not args.no_figures:
+        from sim.figures import write_figures
+
+        figures = write_figures(args.out, artefacts, params)
+    report = write_report(args.out, payload, figures)
+    from sim.eval_rerun import write_rrd
+
+    rrd = write_rrd(args.out, artefacts, params)
+    return f"wrote {args.out / 'eval.json'}, {report}, {rrd} and {len(figures)} figure(s)"

@@ -77,7 +77,7 @@ class MasterParams(LoopParams, frozen=True):
 
     task: Annotated[Literal[TASKS], Meta(description="task to demonstrate")] = "touch_and_return"
     n_demos: Annotated[int, Meta(ge=1, description="demonstrations in the session")] = 9
-    seed: Annotated[int, Meta(description="seed of the initial conditions and scripts")] = 0
+    seed: Annotated[int, Meta(ge=0, description="seed of the initial conditions and scripts")] = 0
     rate_hz: Annotated[float, Meta(ge=1.0, le=2000.0, description="pose publication rate (Hz)")] = (
         200.0
     )

@@ -61,6 +61,8 @@ from runtime.bus.messages import (
 )
 
 DEFAULT_PREFIX = "lfd"
+MAX_NODE_NAME = 64
+"""Longest node name (it names files and threads too)."""
 _CHUNK_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_\-]*")
 _RESERVED_NODE_NAMES = frozenset({"operating_state"})
 
@@ -71,9 +73,13 @@ class KeyExprError(ValueError):
 
 def check_node_name(node: str) -> str:
     """Return ``node`` if it is a valid node name (one key chunk), else raise KeyExprError."""
+    if isinstance(node, str) and len(node) > MAX_NODE_NAME:
+        raise KeyExprError(
+            f"node name {node[:20]!r}... ({len(node)} characters): at most {MAX_NODE_NAME}"
+        )
     if not isinstance(node, str) or _CHUNK_RE.fullmatch(node) is None:
         raise KeyExprError(
-            f"node name {node!r}: expected one key chunk matching [A-Za-z0-9][A-Za-z0-9_-]*"
+            f"node name {node!r:.80}: expected one key chunk matching [A-Za-z0-9][A-Za-z0-9_-]*"
         )
     if node in _RESERVED_NODE_NAMES:
         raise KeyExprError(f"node name {node!r} is reserved")

@@ -13,7 +13,8 @@ in the field types, where msgspec checks them::
 - ``Meta(ge=..., gt=..., le=..., lt=...)``: bounds of a number (or of each item of a list);
   ``Meta(min_length=1)`` on a ``str``: not empty;
 - ``Meta(description=...)``: the one line of ``lfd`` listings (:func:`describe`);
-- ``Meta(extra={"path": "file"|"dir"})`` and ``Meta(extra={"planner": True})``: checked by
+- ``Meta(extra={"path": "file"|"dir"|"output"})`` (``output``: a folder the node writes,
+  relative to the system's output folder) and ``Meta(extra={"planner": True})``: checked by
   :mod:`runtime.launch.config`, which knows the launch file's folder and the planners;
   ``Meta(extra={"expected": "an endpoint like ..."})``: what an error says was expected;
 - ``pathlib.Path`` fields take a non-empty string; ``Any`` takes any TOML/JSON value;

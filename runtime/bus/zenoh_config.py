@@ -23,6 +23,14 @@ two nodes, not through the launcher; the launcher's session only has to exist wh
 are joining. ``tests/integration/test_node_messaging.py`` checks the direct links, and
 ``tools/bench_roundtrip.py`` measures the round-trip latency over them.
 
+Opening the bus
+---------------
+Listening on an address other than loopback, or multicast scouting, is refused unless
+``allow_remote = true`` (checked by :class:`ZenohSection` itself, so at config check time);
+with it, :func:`open_bus_warnings` says what is open without TLS, and the launcher prints it.
+Locator schemes outside :data:`PROTOCOLS` are refused, and :func:`port_in_use` probes a fixed
+port. See docs/security.md.
+
 Several machines
 ----------------
 Name the endpoints (``listen = ["tcp/192.168.1.10:7447"]``, ``connect = [...]``) or use
@@ -38,6 +46,7 @@ from __future__ import annotations
 
 import json
 import re
+import socket
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -60,6 +69,9 @@ _MANAGED_PATHS = {
 # <protocol>/<address>[?<metadata>][#<config>] (Zenoh's endpoint syntax).
 _ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9+-]*/[^\s?#]+(\?[^\s#]*)?(#\S*)?$")
 _HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+PROTOCOLS = (*_HOST_PORT_PROTOCOLS, "unixsock-stream", "unixpipe", "serial", "vsock")
+"""Locator schemes Zenoh 1.x knows; any other is refused when the config is checked."""
+ENCRYPTED_PROTOCOLS = ("tls", "quic")
 
 
 def _default_listen() -> list[str]:
@@ -89,6 +101,9 @@ class ZenohSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         Learn other peers' locators from the peers one is connected to (on by default).
     extra : dict
         Further Zenoh configuration, ``{"config/path": json_value}``, inserted verbatim.
+    allow_remote : bool
+        Off by default: listening on a non-loopback address or scouting by multicast is
+        refused. On: allowed, and :func:`open_bus_warnings` says loudly what is open.
     """
 
     mode: Literal[MODES] = "peer"
@@ -97,12 +112,27 @@ class ZenohSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     multicast_scouting: bool = False
     gossip_scouting: bool = True
     extra: dict[str, Any] = msgspec.field(default_factory=dict)
+    allow_remote: bool = False
 
     def __post_init__(self) -> None:
         for name in ("listen", "connect"):
             for i, endpoint in enumerate(getattr(self, name)):
                 check_endpoint(endpoint, f"{name}[{i}]")
         _check_extra(self.extra, "extra")
+        if self.allow_remote:
+            return
+        if self.multicast_scouting:
+            raise ValueError(
+                "multicast_scouting: multicast announces the bus to the whole LAN; set "
+                "[zenoh] allow_remote = true to allow it (see docs/security.md)"
+            )
+        for i, endpoint in enumerate(self.listen):
+            if not is_loopback_endpoint(endpoint):
+                raise ValueError(
+                    f"listen[{i}]: {endpoint!r} listens beyond this machine (not 127.0.0.1 "
+                    "or [::1]); set [zenoh] allow_remote = true to allow it, with TLS "
+                    "(see docs/security.md)"
+                )
 
     @classmethod
     def from_dict(cls, d: Any, where: str = "[zenoh]") -> ZenohSection:
@@ -138,6 +168,7 @@ class ZenohSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             "multicast_scouting": self.multicast_scouting,
             "gossip_scouting": self.gossip_scouting,
             "extra": json.loads(json.dumps(self.extra)),
+            "allow_remote": self.allow_remote,
         }
 
     def with_connect(self, *endpoints: str) -> ZenohSection:
@@ -197,8 +228,15 @@ def check_endpoint(value: Any, where: str = "endpoint") -> str:
     ``port`` in 0..65535 (IPv6 hosts in brackets).
     """
     if not isinstance(value, str) or not _ENDPOINT_RE.match(value):
-        raise ValueError(f"{where}: expected an endpoint like 'tcp/127.0.0.1:7447', got {value!r}")
+        raise ValueError(
+            f"{where}: expected an endpoint like 'tcp/127.0.0.1:7447', got {value!r:.100}"
+        )
     protocol, _, rest = value.partition("/")
+    if protocol not in PROTOCOLS:
+        raise ValueError(
+            f"{where}: unknown locator scheme {protocol!r} in {value!r:.100}; Zenoh knows "
+            f"{', '.join(PROTOCOLS)}"
+        )
     if protocol in _HOST_PORT_PROTOCOLS:
         address = re.split(r"[?#]", rest, maxsplit=1)[0]
         host, sep, port = address.rpartition(":")
@@ -224,7 +262,55 @@ def _check_extra(value: dict[str, Any], where: str) -> None:
 
 
 def is_loopback_endpoint(endpoint: str) -> bool:
-    """True if ``endpoint`` is a TCP/UDP endpoint on 127.0.0.0/8 or ``[::1]``."""
-    _, _, rest = endpoint.partition("/")
+    """True if ``endpoint`` stays on this machine: a host:port endpoint on 127.0.0.0/8,
+    ``[::1]`` or ``localhost``, or a Unix socket or pipe."""
+    protocol, _, rest = endpoint.partition("/")
+    if protocol in ("unixsock-stream", "unixpipe"):
+        return True
     host = re.split(r"[?#]", rest, maxsplit=1)[0].rpartition(":")[0]
     return host.startswith("127.") or host in ("[::1]", "localhost")
+
+
+def open_bus_warnings(section: ZenohSection) -> list[str]:
+    """What is open to the network with ``allow_remote``: one line per problem (empty when
+    every non-loopback endpoint is TLS or QUIC and multicast scouting is off)."""
+    lines = []
+    plain = [
+        e
+        for e in section.listen
+        if not is_loopback_endpoint(e) and e.partition("/")[0] not in ENCRYPTED_PROTOCOLS
+    ]
+    if plain:
+        lines.append(
+            f"THE BUS IS OPEN: listening on {', '.join(plain)} without TLS: anyone who reaches "
+            "this port can publish setpoints and trajectories, unauthenticated "
+            "(see docs/security.md for mutual TLS and access control)"
+        )
+    if section.multicast_scouting:
+        lines.append(
+            "multicast scouting is on: this bus is announced to, and joins, every Zenoh "
+            "session on the LAN"
+        )
+    return lines
+
+
+def port_in_use(endpoint: str) -> str | None:
+    """Why a fixed TCP/UDP/TLS/QUIC port of ``endpoint`` cannot be listened on now, or None
+    (port 0, another scheme, or free). The socket is closed again at once."""
+    protocol, _, rest = endpoint.partition("/")
+    if protocol not in _HOST_PORT_PROTOCOLS:
+        return None
+    host, _, port = re.split(r"[?#]", rest, maxsplit=1)[0].rpartition(":")
+    if int(port) == 0:
+        return None
+    host = host.strip("[]")
+    kind = socket.SOCK_DGRAM if protocol in ("udp", "quic") else socket.SOCK_STREAM
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    try:
+        with socket.socket(family, kind) as sock:
+            if kind == socket.SOCK_STREAM:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind((host, int(port)))
+    except OSError as exc:
+        return f"cannot listen on {endpoint}: {exc.strerror or exc}"
+    return None

@@ -15,6 +15,7 @@ import json
 import sys
 from pathlib import Path
 
+from runtime.bus.zenoh_config import open_bus_warnings
 from runtime.launch.launcher import EXIT_CONFIG, EXIT_OK, Launcher
 
 
@@ -62,7 +63,9 @@ def run(args: argparse.Namespace) -> int:
         for error in exc.errors:
             print(f"  {error}", file=sys.stderr)
         return EXIT_CONFIG
-    if args.check:
+    if args.check:  # the launcher says the same when it starts
+        for line in open_bus_warnings(config.zenoh):
+            print(f"lfd launch: WARNING: {line}", file=sys.stderr)
         print(json.dumps(config.to_dict(), indent=2))
         return EXIT_OK
     launcher = Launcher(config, echo=not args.quiet)

@@ -100,9 +100,15 @@ def model_metadata(demos: list[Any], tasks: list[str]) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """``lfd learn``: build demonstrations, fit the planner, save the model."""
+    from runtime.launch.paths import output_file_problem
     from runtime.planning import get_planner, parse_param
     from runtime.recording import RecordingError
 
+    out = args.out if args.out.suffix == ".npz" else args.out.with_name(args.out.name + ".npz")
+    problem = output_file_problem(out)
+    if problem is not None:  # before the computation, not after it
+        print(f"lfd learn: --out: {problem}", file=sys.stderr)
+        return 2
     try:
         conf = read_learn_config(args.config) if args.config else LearnConfig()
         args.planner = args.planner or conf.planner or "dtw_lwr"

@@ -10,6 +10,7 @@ help text. Modules are imported when the parser is built, so they keep heavy imp
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from importlib.metadata import entry_points
 
@@ -58,10 +59,23 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``lfd`` console script."""
     args = build_parser().parse_args(argv)
     try:
-        return int(args._run(args) or 0)
+        code = int(args._run(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handler
+        return code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # ``lfd eval | head``: the reader has gone, end quietly
+        return _quiet_broken_pipe()
+
+
+def _quiet_broken_pipe() -> int:
+    """Point stdout at /dev/null (the interpreter's final flush would raise again) and return
+    the exit code of a process killed by SIGPIPE, as other command-line tools do."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return 128 + 13
 
 
 if __name__ == "__main__":

@@ -6,7 +6,9 @@ package itself (no ``zenohd`` to install). Nodes reach it with ``mode = "client"
 section; see docs/networking.md.
 
 By default it listens on ``tcp/127.0.0.1:7447`` only, with multicast scouting off: to serve
-other machines, name the interface explicitly (``--listen tcp/192.168.1.10:7447``).
+other machines, name the interface explicitly and allow it (``--listen tls/192.168.1.10:7447
+--allow-remote``, or ``allow_remote = true`` in the ``[zenoh]`` section of ``--config``);
+without TLS it warns that the bus is open (see docs/security.md).
 
 ``--config FILE`` takes either a launch file (``.toml``: its ``[zenoh]`` section supplies
 ``connect``, scouting and ``[zenoh.extra]``, e.g. TLS certificates or user/password
@@ -62,12 +64,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--quiet", action="store_true", help="do not print sessions connecting or leaving"
     )
+    parser.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow listening beyond loopback, like [zenoh] allow_remote = true (use TLS: "
+        "docs/security.md)",
+    )
 
 
 def router_config(
     listen: list[str] | None = None,
     connect: list[str] | None = None,
     config_file: Path | None = None,
+    allow_remote: bool = False,
 ) -> tuple[Any, list[str]]:
     """The :class:`zenoh.Config` of the router and the endpoints it listens on.
 
@@ -112,6 +121,7 @@ def router_config(
         multicast_scouting=section.multicast_scouting,
         gossip_scouting=section.gossip_scouting,
         extra=section.extra,
+        allow_remote=allow_remote or section.allow_remote,
     )
     return section.to_zenoh_config(), endpoints
 
@@ -121,7 +131,9 @@ def run(args: argparse.Namespace) -> int:
     import zenoh
 
     try:
-        conf, endpoints = router_config(args.listen, args.connect, args.config)
+        conf, endpoints = router_config(
+            args.listen, args.connect, args.config, getattr(args, "allow_remote", False)
+        )
     except ValueError as exc:
         print(f"lfd router: {exc}", file=sys.stderr)
         return 2
@@ -137,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
         sig: signal.signal(sig, lambda *_: stop.set())
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     }
+    for line in _open_warnings(endpoints, conf):
+        print(f"lfd router: WARNING: {line}", file=sys.stderr, flush=True)
     print(f"lfd router: {session.info.zid()} listening on {', '.join(endpoints)}", flush=True)
     end = None if args.duration is None else time.monotonic() + args.duration
     known: dict[str, str] = {}
@@ -152,6 +166,15 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(sig, old)
     print("lfd router: closed", flush=True)
     return 0
+
+
+def _open_warnings(endpoints: list[str], conf: Any) -> list[str]:
+    """What the router opens to the network (see :func:`open_bus_warnings`)."""
+    from runtime.bus.zenoh_config import ZenohSection, open_bus_warnings
+
+    multicast = json.loads(conf.get_json("scouting/multicast/enabled") or "false")
+    section = ZenohSection(listen=endpoints, multicast_scouting=bool(multicast), allow_remote=True)
+    return open_bus_warnings(section)
 
 
 def _report_transports(session: Any, known: dict[str, str]) -> dict[str, str]:

@@ -13,6 +13,7 @@ launcher does when a node fails::
     [zenoh]                   # see runtime.bus.zenoh_config (default: loopback peer, no multicast)
     mode = "peer"
     listen = ["tcp/127.0.0.1:0"]
+    allow_remote = false      # true: allow non-loopback listen / multicast (docs/security.md)
 
     [launch]
     start_timeout_s = 10.0    # every node must be alive (liveliness token) within this time
@@ -40,6 +41,11 @@ TOML dotted key: ``system.*``, ``zenoh.*``, ``launch.*``, or ``NODE.PARAM`` (sho
 ``["tcp/127.0.0.1:7447"]``), falling back to a plain string (``--set planner.name=nearest``).
 An override cannot create a node.
 
+Checked before any process starts, too: the file is a regular UTF-8 file of at most
+:data:`MAX_LAUNCH_BYTES`; ``system.output`` and parameters marked ``path = "output"`` (a
+recorder's ``out_dir``) must be writable folders (or creatable); fixed ports of
+``zenoh.listen`` must be free (:func:`runtime.bus.zenoh_config.port_in_use`).
+
 Errors: :func:`load_config` collects every problem it finds (unknown key with the closest
 match, wrong type, out-of-range value, unknown node kind or planner, missing file, TOML syntax
 with line and column, duplicated node name) and raises one :class:`ConfigError` listing them,
@@ -61,14 +67,17 @@ import msgspec
 from msgspec import Meta
 
 from runtime.bus import tables
-from runtime.bus.keys import KeyExprError, check_node_name, check_prefix
+from runtime.bus.keys import MAX_NODE_NAME, KeyExprError, check_node_name, check_prefix
 from runtime.bus.tables import Wording
-from runtime.bus.zenoh_config import ZENOH_WORDING, ZenohSection
+from runtime.bus.zenoh_config import ZENOH_WORDING, ZenohSection, port_in_use
+from runtime.launch.paths import output_dir_problem
 
 SECTIONS = ("system", "zenoh", "launch", "nodes")
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 FAILURE_POLICIES = ("stop", "restart")
 _NODE_RESERVED = ("kind",)
+MAX_LAUNCH_BYTES = 1 * 2**20
+"""Largest launch file :func:`load_config` reads."""
 T = TypeVar("T")
 _TOML_POS_RE = re.compile(r"\s*\(at line (\d+), column (\d+)\)$")
 _NODE_HEADER_RE = re.compile(
@@ -204,13 +213,30 @@ def load_config(path: str | Path, overrides: Iterable[str] = ()) -> LaunchConfig
         Listing every problem found (nothing is started by the caller then).
     """
     path = Path(path)
+    data = parse_toml(read_launch_text(path), str(path))
+    return validate(data, path, list(overrides))
+
+
+def read_launch_text(path: Path) -> str:
+    """The text of a launch file: a regular file of at most :data:`MAX_LAUNCH_BYTES` bytes
+    of UTF-8 (``/dev/zero``, a folder or a 1 GB file is refused without reading it whole)."""
     where = str(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        if not path.is_file():
+            problem = "no such file" if not path.exists() else "not a regular file"
+            raise ConfigError([f"{where}: cannot read the launch file: {problem}"])
+        with path.open("rb") as fh:
+            raw = fh.read(MAX_LAUNCH_BYTES + 1)
+        if len(raw) > MAX_LAUNCH_BYTES:
+            raise ConfigError(
+                [f"{where}: larger than a launch file may be ({MAX_LAUNCH_BYTES} bytes)"]
+            )
+        text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError([f"{where}: cannot read the launch file: {exc}"]) from None
-    data = parse_toml(text, where)
-    return validate(data, path, list(overrides))
+    if "\x00" in text:
+        raise ConfigError([f"{where}: cannot read the launch file: not text (NUL bytes)"])
+    return text
 
 
 def parse_toml(text: str, where: str) -> dict[str, Any]:
@@ -280,7 +306,11 @@ def validate(
     system = _system_section(data.get("system", {}), path, check)
     zenoh = _zenoh_section(data.get("zenoh", {}), check)
     launch = _launch_section(data.get("launch", {}), check)
-    nodes = _node_sections(data.get("nodes"), path, check)
+    nodes = _node_sections(
+        data.get("nodes"), path, check, system.output if system is not None else None
+    )
+    if zenoh is not None and not errors:
+        _probe_ports(zenoh, check)
     if errors:
         raise ConfigError(_annotate(errors, applied))
     assert system is not None and zenoh is not None and launch is not None
@@ -440,8 +470,9 @@ def _system_section(raw: Any, path: Path, check: _Checker) -> SystemSection | No
         return None
     name = section.name or path.stem
     output = (section.output if "output" in known else Path("out") / name).expanduser().resolve()
-    if output.exists() and not output.is_dir():
-        check.error("system.output", f"expected a folder, but {output} is a file")
+    problem = output_dir_problem(output)
+    if problem is not None:
+        check.error("system.output", f"expected a folder to write into: {problem}")
         return None
     return msgspec.structs.replace(section, name=name, output=output)
 
@@ -482,7 +513,9 @@ def _zenoh_section(raw: Any, check: _Checker) -> ZenohSection | None:
     return section
 
 
-def _node_sections(raw: Any, path: Path, check: _Checker) -> list[NodeConfig]:
+def _node_sections(
+    raw: Any, path: Path, check: _Checker, output: Path | None = None
+) -> list[NodeConfig]:
     if raw is None:
         check.error("nodes", "no [nodes.NAME] table: nothing to launch")
         return []
@@ -491,7 +524,7 @@ def _node_sections(raw: Any, path: Path, check: _Checker) -> list[NodeConfig]:
         return []
     if not table:
         check.error("nodes", "no [nodes.NAME] table: nothing to launch")
-    context = _NodeContext(path)
+    context = _NodeContext(path, output)
     nodes = []
     for name, node_table in table.items():
         node = _node_section(name, node_table, context, check)
@@ -503,8 +536,9 @@ def _node_sections(raw: Any, path: Path, check: _Checker) -> list[NodeConfig]:
 class _NodeContext:
     """What validating a node needs from the whole config: kinds, planners, the base folder."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, output: Path | None = None) -> None:
         self.base = path.resolve().parent
+        self.output = output  # the system's output folder, None when [system] is invalid
         self._kinds: dict[str, type] | None = None
         self._planners: list[str] | None = None
 
@@ -527,7 +561,8 @@ class _NodeContext:
 
 
 def _node_section(name: str, raw: Any, context: _NodeContext, check: _Checker) -> NodeConfig | None:
-    key = f"nodes.{name}"
+    shown = name if len(name) <= MAX_NODE_NAME else f"{name[:20]}..."  # one readable line
+    key = f"nodes.{shown}"
     n_errors = len(check.errors)
     try:
         check_node_name(name)
@@ -617,6 +652,9 @@ def _whole_config_check(
                 f"{', '.join(known) or 'none'} (see `lfd planners`)",
             )
     kind = meta.get("path")
+    if kind == "output":
+        _check_output(value, key, context, check)
+        return value
     if kind not in ("file", "dir"):
         return value
     if isinstance(value, list | tuple):  # a list of paths: each is checked and resolved
@@ -639,6 +677,25 @@ def _checked_path(value: Any, kind: str, key: str, context: _NodeContext, check:
             f"resolved against the launch file's folder {context.base})",
         )
     return str(resolved)
+
+
+def _check_output(value: Any, key: str, context: _NodeContext, check: _Checker) -> None:
+    """A folder a node will write, relative to the system's output folder: not a file, and
+    creatable and writable now (found here, not by the node after it started)."""
+    if context.output is None or not isinstance(value, str | Path) or not str(value):
+        return
+    resolved = (context.output / Path(value).expanduser()).resolve()
+    problem = output_dir_problem(resolved)
+    if problem is not None:
+        check.error(key, f"expected a folder to write into: {problem}")
+
+
+def _probe_ports(section: ZenohSection, check: _Checker) -> None:
+    """Each fixed TCP/UDP port the nodes would listen on must be free now."""
+    for i, endpoint in enumerate(section.listen):
+        problem = port_in_use(endpoint)
+        if problem is not None:
+            check.error(f"zenoh.listen[{i}]", problem)
 
 
 # -- helpers --------------------------------------------------------------------------------

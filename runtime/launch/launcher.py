@@ -54,6 +54,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
+from runtime.bus.zenoh_config import open_bus_warnings
+
 if TYPE_CHECKING:
     from runtime.launch.config import LaunchConfig, NodeConfig
 
@@ -234,6 +236,8 @@ class Launcher:
         return code
 
     def _run(self, duration_s: float | None) -> int:
+        for line in open_bus_warnings(self.config.zenoh):  # allow_remote without TLS
+            self.output.info(f"WARNING: {line}")
         try:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             (self.out_dir / "summary.json").unlink(missing_ok=True)  # from an earlier run

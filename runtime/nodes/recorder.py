@@ -82,7 +82,11 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         Meta(description="key expressions to record, relative to the prefix ('**' = all)"),
     ] = msgspec.field(default_factory=lambda: ["**"])
     out_dir: Annotated[
-        Path | None, Meta(description="folder of the files (default: <system output>/sessions)")
+        Path | None,
+        Meta(
+            description="folder of the files (default: <system output>/sessions)",
+            extra={"path": "output"},
+        ),
     ] = None
     file_pattern: Annotated[
         str, Meta(description="file name of a demonstration; fields {index} and {task}")
