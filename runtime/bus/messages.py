@@ -1070,7 +1070,7 @@ def decode(payload: bytes | bytearray | memoryview, expected: type[M] | str | No
         entry = _decoder(cls)
     try:
         return entry[0](payload)
-    except (msgspec.MsgspecError, TypeError, ValueError) as exc:  # ValueError: bad UTF-8
+    except (msgspec.MsgspecError, TypeError, ValueError, RecursionError) as exc:  # bad UTF-8, deep
         raise _decode_error(payload, exc, entry[1]) from None
 
 
@@ -1078,7 +1078,7 @@ def _class_of(payload: Any, expected: type[Message] | str | None) -> type[Messag
     """The class named by the payload's ``kind``, checking ``v`` and ``kind`` first."""
     try:
         head = _HEAD.decode(payload)
-    except (msgspec.MsgspecError, TypeError, ValueError) as exc:  # ValueError: bad UTF-8
+    except (msgspec.MsgspecError, TypeError, ValueError, RecursionError) as exc:  # bad UTF-8, deep
         _untyped(payload)  # raises not_msgpack or not_a_map
         raise _not_msgpack(exc) from None  # a map with a key that is not a string
     return _check_head(head.v, head.kind, expected)
@@ -1110,7 +1110,7 @@ def _untyped(payload: Any) -> dict[Any, Any]:
     """The payload as an untyped map, else raise ``not_msgpack`` or ``not_a_map``."""
     try:
         obj = msgspec.msgpack.decode(payload)
-    except (msgspec.MsgspecError, TypeError, ValueError) as exc:  # ValueError: bad UTF-8
+    except (msgspec.MsgspecError, TypeError, ValueError, RecursionError) as exc:  # bad UTF-8, deep
         raise _not_msgpack(exc) from None
     if type(obj) is not dict:
         raise MessageError("not_a_map", f"payload: expected a map, got {type(obj).__name__}")

@@ -616,3 +616,12 @@ def test_benchmark_runs(
     assert {(r["message"], r["op"]) for r in results} >= {("master_pose", "decode")}
     assert all(r["us_per_call"] > 0 for r in results)
     assert "master_pose" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("opener", [b"\x91", b"\x81\xa1k"])
+def test_deep_nesting_is_not_msgpack_not_a_recursion_error(opener: bytes) -> None:
+    payload = opener * 100_000 + b"\xc0"  # [[[...]]] or {"k": {"k": ...}}, 100 000 deep
+    for expected in (MasterPose, None):
+        with pytest.raises(MessageError) as exc:
+            decode(payload, expected)
+        assert exc.value.reason == "not_msgpack"
