@@ -115,8 +115,9 @@ def run(args: argparse.Namespace) -> int:
         params = {**conf.params, **dict(map(parse_param, args.param))}
         arms = args.arms or conf.arms or None
         task = args.task or conf.task
+        planner = get_planner(args.planner, **params)  # bad parameters: before reading data
         demos = load_recorded_demonstrations(args.sessions, arms, task)
-        planner = get_planner(args.planner, **params).fit(demos)
+        planner.fit(demos)
     except (RecordingError, PlanningError, ValueError) as exc:
         print(f"lfd learn: {exc}", file=sys.stderr)
         return 2

@@ -62,8 +62,10 @@ def _client(endpoint: str, certs: Path | None, identity: str | None) -> zenoh.Co
     return section.to_zenoh_config()
 
 
-@pytest.fixture
-def router(tmp_path: Path) -> Any:
+@pytest.fixture(scope="module")
+def router(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """One router process and one set of certificates for the module."""
+    tmp_path = tmp_path_factory.mktemp("secure")
     _certs(tmp_path, "interpolator planner robot")
     endpoint = f"tls/127.0.0.1:{free_port()}"
     args = ["--config", str(SECURE / "router.toml"), "--listen", endpoint, "--quiet"]

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from runtime.bus.zenoh_config import ZenohSection, open_bus_warnings
+from runtime.cli.main import main
 from runtime.launch import config as launch_config
 from runtime.launch.config import ConfigError, load_config
 from runtime.launch.paths import output_dir_problem, output_file_problem
@@ -133,38 +134,42 @@ def test_tls_listening_beyond_loopback_is_not_called_open() -> None:
     assert open_bus_warnings(ZenohSection()) == []
 
 
-def test_the_launcher_warns_loudly_that_the_bus_is_open(tmp_path: Path) -> None:
+def test_the_launcher_warns_loudly_that_the_bus_is_open(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = tmp_path / "open.toml"
     path.write_text(
         ECHO.format(out=tmp_path / "out")
         + '[zenoh]\nlisten = ["tcp/127.0.0.1:0", "tcp/0.0.0.0:0"]\nallow_remote = true\n'
     )
-    result = _lfd("launch", str(path), "--check", timeout=60)  # checks, starts nothing
-    assert result.returncode == 0, result.stderr
-    assert "WARNING: THE BUS IS OPEN: listening on tcp/0.0.0.0:0 without TLS" in result.stderr
+    assert main(["launch", str(path), "--check"]) == 0  # checks, starts nothing
+    err = capsys.readouterr().err
+    assert "WARNING: THE BUS IS OPEN: listening on tcp/0.0.0.0:0 without TLS" in err
     refused = tmp_path / "closed.toml"
     refused.write_text(ECHO.format(out=tmp_path / "out") + '[zenoh]\nlisten = ["tcp/0.0.0.0:0"]\n')
-    result = _lfd("launch", str(refused), timeout=60)
-    assert result.returncode == 2 and "allow_remote = true" in result.stderr
-    assert "Traceback" not in result.stderr and not (tmp_path / "out").exists()
+    assert main(["launch", str(refused)]) == 2
+    assert "allow_remote = true" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
 
 
-def test_cli_user_errors_are_exit_2_and_one_line(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["eval", "--planners", "dtw_lwr", "--param", "dtw_lwr.d=-1"], "parameter d"),
+        (["eval", "--planners", "mean", "--out", "{tmp}/afile"], "afile is a file"),
+        (["learn", "{tmp}", "--param", "n_steps=100000000", "--out", "{tmp}/m"], "n_steps"),
+        (["learn", "{tmp}", "--out", "{tmp}/afile/m.npz"], "afile is a file"),
+    ],
+)
+def test_cli_user_errors_are_exit_2_and_one_line_before_any_work(
+    args: list[str], named: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     (tmp_path / "afile").write_text("x")
-    cases = [
-        ("eval", "--planners", "dtw_lwr", "--param", "dtw_lwr.d=-1", "--letters", "none"),
-        ("eval", "--planners", "mean", "--letters", "none", "--out", str(tmp_path / "afile")),
-        ("learn", str(tmp_path), "--param", "n_steps=100000000", "--out", str(tmp_path / "m")),
-        ("learn", str(tmp_path), "--out", str(tmp_path / "afile" / "m.npz")),
-    ]
-    for args in cases:
-        started = time.monotonic()
-        result = _lfd(*args)
-        lines = result.stderr.strip().splitlines()
-        assert result.returncode == 2, (args, result.stderr)
-        assert len(lines) == 1 and "Traceback" not in result.stderr, (args, result.stderr)
-        assert time.monotonic() - started < 30, "found before the computation"
-    assert "dtw_lwr" in lines[0] or "afile" in lines[0]
+    started = time.monotonic()
+    code = main([a.format(tmp=tmp_path) for a in args])  # an exception would fail the test
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and named in lines[0], lines
+    assert time.monotonic() - started < 10, "found before the computation"
 
 
 def test_a_closed_stdout_ends_quietly() -> None:
