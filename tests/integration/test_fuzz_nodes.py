@@ -35,6 +35,7 @@ from runtime.bus.messages import (
 
 pytestmark = pytest.mark.timeout(600)
 MAX_RSS_GROWTH_MB = 64
+PUBLISH_HZ = 2000.0  # hostile payloads per second over all keys (a flood at twice the loop rate)
 MIN_RATE_FRACTION = 0.5  # of the rate just before (the machine is shared: no absolute aim)
 
 
@@ -87,11 +88,14 @@ def _fuzz(bus: Bus, start: Callable[..., NodeProcess], per_key: int) -> None:
             key, congestion_control=zenoh.CongestionControl.BLOCK, express=False
         )
         rejected = 0
+        next_t = time.monotonic()
         for _, payload in hostile_payloads(valid_example(msg_type, arm), per_key, seed):
             try:
                 keys.decode(key, payload, msg_type)
             except MessageError:
                 rejected += 1
+            next_t += 1.0 / PUBLISH_HZ
+            time.sleep(max(0.0, next_t - time.monotonic()))
             pub.put(payload)
         expected[key] = rejected
         pub.undeclare()

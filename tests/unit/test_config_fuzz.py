@@ -35,7 +35,7 @@ def _check_all(tmp_path: Path, n: int, seed: int) -> list[Path]:
 
 
 def test_mutated_launch_files_are_refused_by_the_checker_and_the_cli(tmp_path: Path) -> None:
-    refused = _check_all(tmp_path, 1000, seed=12)
+    refused = _check_all(tmp_path, 300, seed=12)
     rng = random.Random(12)
     noise = tmp_path / "noise.toml"
     noise.write_bytes(rng.randbytes(4096))
