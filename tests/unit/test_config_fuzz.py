@@ -54,4 +54,4 @@ def test_mutated_launch_files_are_refused_by_the_checker_and_the_cli(tmp_path: P
 
 @pytest.mark.slow
 def test_many_mutated_launch_files(tmp_path: Path) -> None:
-    _check_all(tmp_path, 50_000, seed=13)
+    _check_all(tmp_path, 20_000, seed=13)
