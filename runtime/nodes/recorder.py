@@ -66,7 +66,7 @@ import msgspec
 import zenoh
 from msgspec import Meta
 
-from runtime.bus.messages import MessageError, SessionEvent, decode
+from runtime.bus.messages import MessageError, SessionEvent
 from runtime.bus.node import Node, RawInbox, RawSample, params_as_dict
 from runtime.recording import RecordingError, SessionWriter, make_session_metadata
 from runtime.recording.format import COMPRESSIONS
@@ -82,7 +82,11 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         Meta(description="key expressions to record, relative to the prefix ('**' = all)"),
     ] = msgspec.field(default_factory=lambda: ["**"])
     out_dir: Annotated[
-        Path | None, Meta(description="folder of the files (default: <system output>/sessions)")
+        Path | None,
+        Meta(
+            description="folder of the files (default: <system output>/sessions)",
+            extra={"path": "output"},
+        ),
     ] = None
     file_pattern: Annotated[
         str, Meta(description="file name of a demonstration; fields {index} and {task}")
@@ -270,7 +274,7 @@ class RecorderNode(Node):
         if not self.params.split_on_events:
             return self._write_event(sample)
         try:
-            event = decode(sample.payload, SessionEvent)
+            event = self.keys.decode(sample.key, sample.payload, SessionEvent)
         except MessageError as exc:
             self.rejects.record(sample.key, exc)
             return self._write_event(sample)

@@ -307,7 +307,8 @@ def test_decode_error(reason: str, payload: bytes, field: str | None) -> None:
 
 
 def test_every_reason_is_tested() -> None:
-    tested = {r for r, _, _ in DECODE_ERRORS} | {"wrong_kind"}
+    # wrong_kind: below; key_mismatch: tests/unit/test_keys.py (Keys.decode)
+    tested = {r for r, _, _ in DECODE_ERRORS} | {"wrong_kind", "key_mismatch"}
     assert tested == set(REASONS)
 
 
@@ -615,3 +616,12 @@ def test_benchmark_runs(
     assert {(r["message"], r["op"]) for r in results} >= {("master_pose", "decode")}
     assert all(r["us_per_call"] > 0 for r in results)
     assert "master_pose" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("opener", [b"\x91", b"\x81\xa1k"])
+def test_deep_nesting_is_not_msgpack_not_a_recursion_error(opener: bytes) -> None:
+    payload = opener * 100_000 + b"\xc0"  # [[[...]]] or {"k": {"k": ...}}, 100 000 deep
+    for expected in (MasterPose, None):
+        with pytest.raises(MessageError) as exc:
+            decode(payload, expected)
+        assert exc.value.reason == "not_msgpack"
