@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import types
 from collections.abc import Callable
@@ -9,12 +10,20 @@ from importlib.metadata import EntryPoint
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 import runtime.planning.contract
 from runtime.planning import ENTRY_POINT_GROUP, Demonstration, Planner
 from runtime.planning.conformance import make_linear_demos
 
 REPO = Path(__file__).resolve().parents[1]
+
+# The default run is reproducible: Hypothesis draws the same examples every time, so CI fails
+# only on a change of the code. HYPOTHESIS_PROFILE=explore searches with fresh random seeds
+# (and more examples) to find new failing cases.
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", max_examples=300, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.fixture

@@ -98,4 +98,8 @@ def test_fit_on_any_demos_succeeds_or_raises_planning_error(
     except PlanningError as exc:
         assert str(exc)  # a method may reject a set it cannot handle, with a message
         return
-    _check(planner.plan(demos[0].initial_condition), demos[0].n_dims, params)
+    # a method may drop demonstrations it cannot align (dtw_lwr's kept_, with a warning):
+    # planning from one it kept must work
+    kept = getattr(planner, "kept_", None)
+    first = 0 if kept is None else int(np.asarray(kept)[0])
+    _check(planner.plan(demos[first].initial_condition), demos[0].n_dims, params)
