@@ -589,6 +589,7 @@ class SlaveSim:
         self._kin = [self.kinematics[arm] for arm in ARMS]
         self._length = shaft_length(scene)
         self._ports = np.array([kin.port for kin in self._kin])
+        self._port_floats = [tuple(float(x) for x in kin.port) for kin in self._kin]
         self._radius = float(scene.shaft_radius)
         self._box = (
             tuple(float(x) for x in scene.workspace_min),
@@ -896,9 +897,13 @@ class SlaveSim:
         Default: the last measured tips.
         """
         tips = self._state.tips if tips is None else tips
-        axes = tips - self._ports
-        backs = tips - axes * (self._length / np.sqrt(np.einsum("ij,ij->i", axes, axes)))[:, None]
-        return shaft_distance(tips[0], backs[0], tips[1], backs[1], self._radius)
+        (right, left), length = tips.tolist(), self._length
+        backs = []
+        for tip, port in zip((right, left), self._port_floats, strict=True):
+            axis = [t - c for t, c in zip(tip, port, strict=True)]
+            k = length / math.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
+            backs.append([t - a * k for t, a in zip(tip, axis, strict=True)])
+        return segment_distance(backs[0], right, backs[1], left) - 2.0 * self._radius
 
     def pybullet_distance(self, query_distance: float | None = None) -> float:
         """Surface distance between the two shaft links from PyBullet's closest points (m).

@@ -11,6 +11,8 @@ The tips work in a box of surgical size around the origin (about 0.1 m across).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,21 +107,35 @@ def shaft_axis_distances(
     )
 
 
-def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
-    """Smallest distance between the segments p0-p1 and q0-q1 (each point of shape (3,))."""
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a, e, f = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
+def segment_distance(
+    p0: Sequence[float], p1: Sequence[float], q0: Sequence[float], q1: Sequence[float]
+) -> float:
+    """Smallest distance between the segments p0-p1 and q0-q1 (each point of shape (3,)).
+
+    Plain floats (the slave calls it three times per 1 kHz step; numpy on (3,) arrays costs
+    microseconds per operation).
+    """
+    ax, ay, az = _xyz(p0)
+    bx, by, bz = _xyz(p1)
+    cx, cy, cz = _xyz(q0)
+    dx, dy, dz = _xyz(q1)
+    d1x, d1y, d1z = bx - ax, by - ay, bz - az
+    d2x, d2y, d2z = dx - cx, dy - cy, dz - cz
+    rx, ry, rz = ax - cx, ay - cy, az - cz
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
     eps = 1e-15
     if a <= eps and e <= eps:
-        return float(np.linalg.norm(r))
+        return math.sqrt(rx * rx + ry * ry + rz * rz)
     if a <= eps:
         s, t = 0.0, min(max(f / e, 0.0), 1.0)
     else:
-        c = float(d1 @ r)
+        c = d1x * rx + d1y * ry + d1z * rz
         if e <= eps:
             s, t = min(max(-c / a, 0.0), 1.0), 0.0
         else:
-            b = float(d1 @ d2)
+            b = d1x * d2x + d1y * d2y + d1z * d2z
             denom = a * e - b * b
             s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > eps else 0.0
             t = (b * s + f) / e
@@ -127,7 +143,16 @@ def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndar
                 s, t = min(max(-c / a, 0.0), 1.0), 0.0
             elif t > 1.0:
                 s, t = min(max((b - c) / a, 0.0), 1.0), 1.0
-    return float(np.linalg.norm((p0 + d1 * s) - (q0 + d2 * t)))
+    ux = rx + d1x * s - d2x * t
+    uy = ry + d1y * s - d2y * t
+    uz = rz + d1z * s - d2z * t
+    return math.sqrt(ux * ux + uy * uy + uz * uz)
+
+
+def _xyz(point: Sequence[float]) -> tuple[float, float, float]:
+    """A point (3,) as three floats (one ``tolist`` for an array)."""
+    x, y, z = point.tolist() if isinstance(point, np.ndarray) else point
+    return float(x), float(y), float(z)
 
 
 def point_segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -1,6 +1,9 @@
 """The slave node (kind ``slave``): the PyBullet instruments of :mod:`sim.instruments` on the bus.
 
-Every tick of a :class:`~runtime.control.loop.FixedRateLoop` at ``rate_hz`` (1 kHz by default):
+Every tick of a :class:`~runtime.control.loop.FixedRateLoop` at ``rate_hz`` (1 kHz by default;
+with ``step_on_setpoint``, the default, a tick starts as soon as a fresh setpoint is there for
+every arm whose setpoints stream, instead of waiting for the next grid point: the clock is the
+fallback when no setpoint comes, and the bound on the step rate, see "Stepping on setpoints"):
 
 1. session events (``{prefix}/session/event``, FIFO) are handled: ``reset`` clears a FAULT;
 2. the newest unread :class:`~runtime.bus.messages.Setpoint` of each arm (ring of one on
@@ -19,6 +22,21 @@ Every tick of a :class:`~runtime.control.loop.FixedRateLoop` at ``rate_hz`` (1 k
    measured tip (read from the tip link), joints and joint velocities, the tip setpoint applied
    in this step (the last accepted target, or the hold), and the operating state; with
    ``publish_setpoint_cp`` also the applied setpoint on ``{prefix}/slave/{arm}/setpoint_cp``.
+   The states are stamped at the end of the step and, with ``publish_thread`` (default),
+   built and sent by the node's publisher thread (a ring of one per key, so a slow ``put``
+   never delays a step; a state replaced before it was sent counts in
+   ``publish_overwritten[KEY]``).
+
+Stepping on setpoints
+---------------------
+An interpolator publishes both arms' setpoints once per tick; waiting for the slave's own next
+grid point after they arrive added 0-1 ms to every command. With ``step_on_setpoint`` the step
+starts when every live setpoint stream (one that delivered within two periods) holds a fresh
+setpoint, but no sooner than three quarters of a period after the previous step (so at most
+1.33x ``rate_hz`` for a moment; over time the rate of the setpoints, 1 kHz); when a live
+stream's setpoint is late the step waits a quarter of a period past the deadline for it, then
+steps without it; with no setpoint at all it steps on its 1 kHz clock. Each step advances the
+physics by ``1 / rate_hz``.
 
 Watchdog and reset
 ------------------
@@ -45,8 +63,9 @@ the shaft is not modelled (always 0).
 from __future__ import annotations
 
 import time
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
+from functools import partial
 from typing import Annotated, ClassVar, Literal
 
 import numpy as np
@@ -55,11 +74,12 @@ from msgspec import Meta
 from runtime.bus.messages import (
     ARMS,
     FaultEvent,
+    Message,
     SessionEvent,
     Setpoint,
     SlaveState,
 )
-from runtime.bus.node import Node
+from runtime.bus.node import InputTrigger, Node, Pub
 from runtime.control.loop import LoopParams
 from sim.instruments import COLLISION_METHODS, PortKinematics, SlaveSim, shaft_distance
 from sim.instruments import SlaveState as SimState
@@ -106,6 +126,12 @@ class SlaveParams(LoopParams, frozen=True):
     fault_interval_s: Annotated[
         float, Meta(ge=0.01, description="at most one FaultEvent per fault and interval (s)")
     ] = 1.0
+    step_on_setpoint: Annotated[
+        bool, Meta(description="step when fresh setpoints arrive (the clock as fallback)")
+    ] = True
+    publish_thread: Annotated[
+        bool, Meta(description="build and send the states on a publisher thread")
+    ] = True
 
     def __post_init__(self) -> None:
         tips = {
@@ -265,21 +291,29 @@ class SlaveNode(Node):
         self.watchdog = Watchdog(p.watchdog_s)
         self.limiter = FaultLimiter(p.fault_interval_s)
         self._sources = dict.fromkeys(ARMS, "hold")
+        self._publisher = self.publish_thread() if p.publish_thread else None
+        self.trigger = (
+            InputTrigger(list(self.servo.values()), live_s=2.0 / p.rate_hz)
+            if p.step_on_setpoint
+            else None
+        )
         self._set_state("ENABLED", "ready")
         self.log.info(
-            "slave at %.0f Hz, watchdog %s, publishing every %d tick(s), tips right %s left %s",
+            "slave at %.0f Hz%s, watchdog %s, publishing every %d tick(s)%s, tips right %s left %s",
             p.rate_hz,
+            " (steps on fresh setpoints)" if p.step_on_setpoint else "",
             f"{p.watchdog_s * 1e3:.0f} ms" if p.watchdog_s > 0 else "off",
             p.publish_every,
+            " from a publisher thread" if p.publish_thread else "",
             list(p.initial_right_tip),
             list(p.initial_left_tip),
         )
 
     def run(self) -> None:
-        """Step the physics at ``rate_hz`` until stopped."""
+        """Step the physics at ``rate_hz`` (or on fresh setpoints) until stopped."""
         p = self.params
         loop = p.make_loop(self.name)
-        for n, _tick in enumerate(self.loop_ticks(loop)):
+        for n, _tick in enumerate(self.loop_ticks(loop, self.trigger)):
             self._handle_events()
             self._apply_setpoints()
             self._check_watchdog(time.monotonic_ns() / 1e9)
@@ -361,24 +395,38 @@ class SlaveNode(Node):
             self.fault_pub.put(FaultEvent(node=self.name, code=fault.code, arm=arm, detail=detail))
 
     def _publish(self, state: SimState) -> None:
+        """Both arms' states (and setpoints), stamped now; sent by the publisher thread."""
         op = self.operating_state
+        stamp = time.monotonic_ns()
         for i, arm in enumerate(ARMS):
-            setpoint = tuple(state.target_tips[i].tolist())
-            self.measured_pub[arm].put(
-                SlaveState(
-                    arm=arm,
-                    position=tuple(state.tips[i].tolist()),
-                    orientation=tuple(state.orientations[i].tolist()),
-                    joint_positions=tuple(state.joints[i].tolist()),
-                    joint_velocities=tuple(state.joint_velocities[i].tolist()),
-                    setpoint_position=setpoint,
-                    operating_state=op,
-                )
-            )
+            self._send(self.measured_pub[arm], partial(_slave_state, state, i, op), stamp)
             if self.setpoint_pub:
-                self.setpoint_pub[arm].put(
-                    Setpoint(arm=arm, position=setpoint, source=self._sources[arm])
-                )
+                make = partial(_applied_setpoint, state, i, self._sources[arm])
+                self._send(self.setpoint_pub[arm], make, stamp)
+
+    def _send(self, pub: Pub, make: Callable[[], Message], stamp_ns: int) -> None:
+        if self._publisher is not None:
+            self._publisher.offer(pub, make, stamp_ns)
+        else:
+            pub.put(make(), stamp_ns=stamp_ns)
 
     def _set_state(self, state: str, detail: str) -> None:
         self.set_operating_state(state, detail)
+
+
+def _slave_state(state: SimState, i: int, op: str) -> SlaveState:
+    """The SlaveState of arm ``ARMS[i]`` in ``state`` (``op``: the operating state)."""
+    return SlaveState(
+        arm=ARMS[i],
+        position=tuple(state.tips[i].tolist()),
+        orientation=tuple(state.orientations[i].tolist()),
+        joint_positions=tuple(state.joints[i].tolist()),
+        joint_velocities=tuple(state.joint_velocities[i].tolist()),
+        setpoint_position=tuple(state.target_tips[i].tolist()),
+        operating_state=op,
+    )
+
+
+def _applied_setpoint(state: SimState, i: int, source: str) -> Setpoint:
+    """The setpoint applied to arm ``ARMS[i]`` in ``state``."""
+    return Setpoint(arm=ARMS[i], position=tuple(state.target_tips[i].tolist()), source=source)

@@ -38,15 +38,29 @@ step and the interpolator's tick, an upper bound: wake-ups included), and the CP
 process (all threads, from ``/proc/<pid>/stat``) over the measurement, as well as the
 benchmark's own.
 
+Each node's tick duration (``tick_p50``/``tick_p99``/``tick_max`` of its Stats), the ticks
+started by fresh input (``trig``) and the states its publisher thread replaced before sending
+them (``pub_ovw``) are in the node table. The report keeps every latency sample
+(``samples_us``) for ``tools/plot_bench.py --compare``.
+
+Options for a loaded machine: ``--rt-priority N`` switches every thread of both nodes and of
+the benchmark to ``SCHED_FIFO`` at N once they are up (refused without the privilege: the
+report says so); ``--hog`` measures twice, idle and then with a CPU hog process pinned to one
+core (a busy loop), and reports both (``hog`` in the JSON). ``--param NODE.KEY=VALUE`` (JSON
+value; NODE ``slave`` or ``interp``) sets a node parameter, e.g. ``slave.step_on_setpoint=false``
+to compare with the clock-only slave in the same run.
+
 Usage::
 
     .venv/bin/python tools/bench_teleop.py --seconds 20 --json out/bench_teleop.json
+    .venv/bin/python tools/bench_teleop.py --seconds 60 --hog --json out/bench_teleop.json
 """
 
 from __future__ import annotations
 
 import argparse
 import bisect
+import json
 import os
 import subprocess
 import sys
@@ -76,7 +90,7 @@ from runtime.bus.messages import (
     encode,
 )
 from runtime.bus.zenoh_config import ZenohSection
-from runtime.control.loop import FixedRateLoop
+from runtime.control.loop import FixedRateLoop, set_cpu_affinity, set_process_realtime
 from sim.scene import NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP
 
 MASTER_RATE_HZ = 200.0
@@ -218,11 +232,17 @@ def node_row(stats: list[Stats], t_from_ns: int, cpu: float | None) -> dict[str,
     if not stats:
         return {"stats": False, "process_cpu": cpu}
     last = stats[-1]
+    tick = {q: getattr(last, f"tick_{q}_ns", 0) for q in ("p50", "p99", "max")}  # older Stats
     before = [s for s in stats if s.stamp_ns <= t_from_ns]
     first = before[-1] if before else stats[0]
     g = last.gauges
     cpu_f, spin_f = g.get("cpu_fraction", 0.0), g.get("spin_fraction", 0.0)
     period_us = 1e6 / last.rate_hz if last.rate_hz else 0.0
+    c0, c1 = first.counters, last.counters
+
+    def delta(prefix: str) -> int:  # a counter (summed over keys) during the run
+        return sum(n - c0.get(k, 0) for k, n in c1.items() if k.startswith(prefix))
+
     return {
         "stats": True,
         "rate_hz": last.rate_hz,
@@ -234,6 +254,15 @@ def node_row(stats: list[Stats], t_from_ns: int, cpu: float | None) -> dict[str,
         "lateness_p99_us": round(last.lateness_p99_ns / 1e3, 1),
         "lateness_max_us": round(last.lateness_max_ns / 1e3, 1),
         "jitter_p99_us": round(last.jitter_p99_ns / 1e3, 1),
+        "tick_p50_us": round(tick["p50"] / 1e3, 1),
+        "tick_p99_us": round(tick["p99"] / 1e3, 1),
+        "tick_max_us": round(tick["max"] / 1e3, 1),
+        "triggered": delta("loop.triggered"),
+        "inputs_dropped": delta("dropped["),
+        "publish_overwritten": delta("publish_overwritten["),
+        "overrun_fraction": round(
+            (last.overruns - first.overruns) / max(1, last.ticks - first.ticks), 5
+        ),
         "loop_cpu_fraction": round(cpu_f, 4),
         "loop_spin_fraction": round(spin_f, 4),
         "loop_work_us_per_tick": round(max(cpu_f - spin_f, 0.0) * period_us, 1),
@@ -275,10 +304,22 @@ def cpu_fractions(
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class Options:
+    """How the chain runs: both loops' ``spin_us`` (None: the default), SCHED_FIFO priority
+    of every thread (None: normal), node parameters (``{"slave": {...}, "interp": {...}}``)."""
+
+    spin_us: float | None = None
+    rt_priority: int | None = None
+    params: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
 def node_specs(
-    prefix: str, endpoint: str, tmp: Path, spin_us: float | None = None
+    prefix: str, endpoint: str, tmp: Path, options: Options | None = None
 ) -> list[dict[str, Any]]:
     """The spec files of the interpolator and the slave (as the launcher writes them)."""
+    options = options or Options()
+    spin_us = options.spin_us
     common = {
         "prefix": prefix,
         "zenoh": ZenohSection(connect=[endpoint]).to_dict(),
@@ -287,11 +328,14 @@ def node_specs(
         "heartbeat_hz": 2.0,
     }
     loop = {} if spin_us is None else {"spin_us": spin_us}
+    extra = options.params
     return [
         {"name": "slave", "kind": "slave",
-         "params": {"rate_hz": 1000.0, "publish_every": 1, "watchdog_s": 0.5, **loop}, **common},
+         "params": {"rate_hz": 1000.0, "publish_every": 1, "watchdog_s": 0.5, **loop,
+                    **extra.get("slave", {})}, **common},
         {"name": "interp", "kind": "interpolator",
-         "params": {"mode": "teleop", "rate_hz": 1000.0, **loop}, **common},
+         "params": {"mode": "teleop", "rate_hz": 1000.0, **loop, **extra.get("interp", {})},
+         **common},
     ]  # fmt: skip
 
 
@@ -350,10 +394,36 @@ class Master:
             pub.undeclare()
 
 
+def make_realtime(pids: list[int], priority: int | None) -> dict[str, Any]:
+    """SCHED_FIFO for every thread of ``pids``: ``{"priority", "applied": {pid: threads}}``
+    (threads None where refused)."""
+    if priority is None:
+        return {"priority": None}
+    return {"priority": priority, "applied": {p: set_process_realtime(priority, p) for p in pids}}
+
+
+class Hog:
+    """A CPU hog: a busy-looping Python process pinned to the last core (``with`` block)."""
+
+    def __enter__(self) -> Hog:
+        code = "while True: pass"
+        self.proc = subprocess.Popen([sys.executable, "-c", code])
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        self.cpu = cpus[-1] if cpus else None
+        if self.cpu is not None:
+            set_cpu_affinity([self.cpu], self.proc.pid)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.proc.kill()
+        self.proc.wait(timeout=10)
+
+
 def run(
-    seconds: float, step_m: float, cycle_s: float, tmp: Path, spin_us: float | None = None
+    seconds: float, step_m: float, cycle_s: float, tmp: Path, options: Options | None = None
 ) -> dict[str, Any]:
-    """Start the chain, play the steps, return the report (``spin_us``: both nodes' loops)."""
+    """Start the chain, play the steps, return the report."""
+    options = options or Options()
     prefix = f"bench_teleop_{os.getpid()}"
     keys = Keys(prefix)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -366,11 +436,12 @@ def run(
             session.declare_subscriber(keys.stats_all(), rec.on_stats),
             session.declare_subscriber(keys.fault_all(), rec.on_fault),
         ]
-        procs = [NodeProc(tmp, spec) for spec in node_specs(prefix, endpoint, tmp, spin_us)]
+        procs = [NodeProc(tmp, spec) for spec in node_specs(prefix, endpoint, tmp, options)]
         master = Master(session, keys, step_m, cycle_s)
         try:
             wait_alive(session, prefix, list(NODES), procs, timeout=60.0)
             pids = {"interp": procs[1].proc.pid, "slave": procs[0].proc.pid, "bench": os.getpid()}
+            realtime = make_realtime(list(pids.values()), options.rt_priority)
             cpu0: dict[str, float | None] = {}
             wall = master.run(
                 WARMUP_S,
@@ -392,8 +463,9 @@ def run(
         raise RuntimeError(f"a node exited during the run: {dict(zip(NODES, exits, strict=True))}")
     report = analyse(rec, master, seconds, step_m, cycle_s, cpu_fractions(cpu0, cpu1, wall),
                      load_start)  # fmt: skip
-    specs = {spec["kind"]: spec["params"] for spec in node_specs(prefix, endpoint, tmp, spin_us)}
+    specs = {spec["kind"]: spec["params"] for spec in node_specs(prefix, endpoint, tmp, options)}
     report["config"].update(specs)
+    report["config"]["rt_priority"] = realtime
     return report
 
 
@@ -428,6 +500,7 @@ def analyse(
         setpoints, states, t_from, t_to, int(cycle_s * 1e9 / 2)
     )
     latency = {stage: latency_summary(samples[stage]) for stage in STAGES}
+    samples_us = {stage: [round(v / 1e3, 1) for v in samples[stage]] for stage in STAGES}
     nodes = {n: node_row(rec.stats[n], t_from, cpu.get(n)) for n in NODES}
     load_end = os.getloadavg()
     return {
@@ -439,6 +512,7 @@ def analyse(
             "master_rate_hz": MASTER_RATE_HZ,
         },
         "latency_us": latency,
+        "samples_us": samples_us,
         "counts": {
             "steps": len(master.steps_ns),
             **dict(sorted(reasons.items())),
@@ -484,8 +558,9 @@ NODE_COLUMNS = [
         for key, header in (
             ("ticks", "ticks"), ("overruns", "overruns"), ("late_ticks", "late>1ms"),
             ("lateness_p50_us", "late_p50"), ("lateness_p99_us", "late_p99"),
-            ("lateness_max_us", "late_max"), ("loop_work_us_per_tick", "work_us"),
-            ("process_cpu", "proc_cpu"),
+            ("lateness_max_us", "late_max"), ("tick_p50_us", "tick_p50"),
+            ("tick_p99_us", "tick_p99"), ("tick_max_us", "tick_max"), ("triggered", "trig"),
+            ("publish_overwritten", "pub_ovw"), ("process_cpu", "proc_cpu"),
         )
     ),
 ]  # fmt: skip
@@ -494,11 +569,24 @@ NODE_COLUMNS = [
 def report_of(data: dict[str, Any]) -> Report:
     """Latency table, then a table of the nodes, then the counts and the load."""
     out = Report(data)
+    add_tables(out, data)
+    return out
+
+
+def add_tables(out: Report, data: dict[str, Any]) -> None:
+    """The latency and node tables and the counts of one run."""
     latency = [Column("stage", "name"), *(Column(k) for k in LATENCY_KEYS)]
     out.add_table(named_rows(data["latency_us"]), latency)
     out.add_text("")
     out.add_table(named_rows(data["nodes"]), NODE_COLUMNS)
     c = data["counts"]
+    rt = data.get("config", {}).get("rt_priority", {})
+    if rt.get("priority") is not None:
+        refused = [p for p, n in rt["applied"].items() if n is None]
+        out.add_text(
+            f"SCHED_FIFO {rt['priority']}: "
+            + (f"refused for pids {refused}" if refused else "applied to every thread")
+        )
     out.add_text(
         "",
         f"steps {c['steps']}, moving setpoints applied {c['moving_setpoints_applied']}, "
@@ -506,7 +594,6 @@ def report_of(data: dict[str, Any]) -> Report:
         f"benchmark process CPU {data['bench_process_cpu']}",
         f"load: {data['machine']['uptime']}",
     )
-    return out
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -520,8 +607,32 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         help="busy-wait margin of both nodes' loops (us); default: adaptive; 0: sleep only",
     )
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=None,
+        help="SCHED_FIFO priority (1-99) for every thread of the nodes and the benchmark",
+    )
+    parser.add_argument(
+        "--hog",
+        action="store_true",
+        help="measure idle, then again with a CPU hog pinned to one core; report both",
+    )
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NODE.KEY=VALUE",
+        help="a node parameter (NODE slave or interp; VALUE as JSON), repeatable",
+    )
     add_json_argument(parser)
     args = parser.parse_args(argv)
+    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
+        parser.error(f"--rt-priority must be in 1..99, got {args.rt_priority}")
+    try:
+        args.node_params = parse_params(args.param)
+    except ValueError as exc:
+        parser.error(str(exc))
     if not 0 < args.seconds <= 3600:
         parser.error(f"--seconds must be in (0, 3600], got {args.seconds}")
     if not 50 <= args.cycle_ms <= 10_000:
@@ -534,14 +645,50 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+def parse_params(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``["slave.step_on_setpoint=false", ...]`` as ``{"slave": {"step_on_setpoint": False}}``."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        node, dot, key = name.partition(".")
+        if not sep or not dot or node not in NODES or not key:
+            raise ValueError(f"--param {item!r}: expected NODE.KEY=VALUE with NODE in {NODES}")
+        try:
+            out.setdefault(node, {})[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[node][key] = value  # a bare string
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    options = Options(args.spin_us, args.rt_priority, args.node_params)
+    measure = (args.seconds, args.step_mm * 1e-3, args.cycle_ms * 1e-3)
     with tempfile.TemporaryDirectory(prefix="bench_teleop_") as tmp:
-        report = run(
-            args.seconds, args.step_mm * 1e-3, args.cycle_ms * 1e-3, Path(tmp), args.spin_us
-        )
-    report_of(report).emit(args.json)
-    ok = all(report["latency_us"][s]["n"] > 0 for s in STAGES)
+        report = run(*measure, Path(tmp), options)
+        if args.hog:
+            with Hog() as hog:
+                loaded = run(*measure, Path(tmp), options)
+            loaded["hog_cpu"] = hog.cpu
+            report["hog"] = {
+                k: loaded[k]
+                for k in (
+                    "latency_us",
+                    "samples_us",
+                    "counts",
+                    "nodes",
+                    "hog_cpu",
+                    "machine",
+                    "bench_process_cpu",
+                )
+            }
+    out = report_of(report)
+    if args.hog:
+        out.add_text("", f"== the same with a CPU hog on core {report['hog']['hog_cpu']} ==", "")
+        add_tables(out, report["hog"])
+    out.emit(args.json)
+    runs = [report, *([report["hog"]] if args.hog else [])]
+    ok = all(r["latency_us"][s]["n"] > 0 for r in runs for s in STAGES)
     return 0 if ok else 1
 
 

@@ -811,6 +811,9 @@ class Stats(Message, kw_only=True):
         Lateness of the ticks (actual start minus deadline), in nanoseconds.
     jitter_p50_ns, jitter_p99_ns, jitter_max_ns : int
         Period jitter ``|dt - T|`` between consecutive ticks, in nanoseconds.
+    tick_p50_ns, tick_p99_ns, tick_max_ns : int
+        Duration of the loop's tick (its body: from the tick's start until the loop waits
+        again), in nanoseconds; a tick longer than the period makes the next one overrun.
     counters : dict of str to int
         Other counts (``received``, ``rejected.wrong_type``, ...).
     gauges : dict of str to float
@@ -831,6 +834,9 @@ class Stats(Message, kw_only=True):
     jitter_p50_ns: Int64 = 0
     jitter_p99_ns: Int64 = 0
     jitter_max_ns: Int64 = 0
+    tick_p50_ns: Int64 = 0
+    tick_p99_ns: Int64 = 0
+    tick_max_ns: Int64 = 0
     counters: dict[Key, Int64] = {}
     gauges: dict[Key, Float] = {}
 
@@ -845,13 +851,16 @@ class Stats(Message, kw_only=True):
     ) -> Stats:
         """Build from a :class:`runtime.control.loop.LoopStatsSnapshot` (or ``None``: no loop).
 
-        ``cpu_fraction`` and ``spin_fraction`` of the snapshot are added to ``gauges``.
+        ``cpu_fraction`` and ``spin_fraction`` of the snapshot are added to ``gauges``, its
+        ``triggered`` ticks to ``counters`` as ``loop.triggered``.
         """
         g = dict(gauges or {})
+        c = dict(counters or {})
         loop: dict[str, Any] = {}
         if snapshot is not None:
             for name in ("cpu_fraction", "spin_fraction"):
                 g.setdefault(name, getattr(snapshot, name))
+            c.setdefault("loop.triggered", getattr(snapshot, "triggered", 0))
             loop = {
                 "rate_hz": snapshot.rate_hz,
                 "ticks": snapshot.ticks,
@@ -864,8 +873,11 @@ class Stats(Message, kw_only=True):
                 "jitter_p50_ns": snapshot.jitter_p50_ns,
                 "jitter_p99_ns": snapshot.jitter_p99_ns,
                 "jitter_max_ns": snapshot.jitter_max_ns,
+                "tick_p50_ns": getattr(snapshot, "tick_p50_ns", 0),
+                "tick_p99_ns": getattr(snapshot, "tick_p99_ns", 0),
+                "tick_max_ns": getattr(snapshot, "tick_max_ns", 0),
             }
-        return cls(seq=seq, node=node, counters=dict(counters or {}), gauges=g, **loop)
+        return cls(seq=seq, node=node, counters=c, gauges=g, **loop)
 
 
 class FaultEvent(Message, kw_only=True):

@@ -58,6 +58,18 @@ and reason, logged with rate limiting, and dropped; the node never dies on it.
 Both have a blocking :meth:`Inbox.get` that returns ``None`` on timeout or when the node stops.
 :meth:`Node.subscribe_raw` gives undecoded :class:`RawSample` objects (for the recorder).
 
+An :class:`InputTrigger` over "latest" inboxes lets a fixed-rate loop start its tick when
+fresh input has arrived on every live stream (``Node.loop_ticks(loop, trigger)``, see
+:mod:`runtime.control.loop`): the slave steps when its setpoints arrive.
+
+Publishing off the control thread
+---------------------------------
+:meth:`Node.publish_thread` gives the node's :class:`PublishThread`: the control thread hands
+it a message factory per publisher (:meth:`PublishThread.offer`, stamped at the offer) and
+goes on; one daemon thread builds, encodes and puts. Each publisher has a ring of one: an
+offer that replaces one not yet sent is counted (``publish_overwritten[KEY]``), so a slow
+``put`` delays no tick and the newest state always goes out.
+
 Queryables
 ----------
 :meth:`Node.serve` declares a queryable answered on a thread of its own: each query's payload
@@ -113,10 +125,12 @@ from runtime.control.loop import FixedRateLoop, LoopStatsSnapshot, TickInfo
 __all__ = [
     "ENTRY_POINT_GROUP",
     "Inbox",
+    "InputTrigger",
     "NoParams",
     "Node",
     "NodeContext",
     "Pub",
+    "PublishThread",
     "RawInbox",
     "RawSample",
     "available_node_kinds",
@@ -401,7 +415,7 @@ class Pub(Generic[M]):
         self._seq = 0
         self.sent = 0
 
-    def put(self, msg: M, *, restamp: bool = True) -> M:
+    def put(self, msg: M, *, restamp: bool = True, stamp_ns: int | None = None) -> M:
         """Publish ``msg``; return the message as sent.
 
         Parameters
@@ -412,6 +426,9 @@ class Pub(Generic[M]):
             True (default): replace ``seq`` by this publisher's next sequence number and
             ``stamp_ns`` by ``time.monotonic_ns()``. False: send the message as it is (e.g. an
             echo that must return the sender's stamp).
+        stamp_ns : int or None
+            With ``restamp``: this stamp instead of now (the time the state was measured,
+            when it is sent later by a :class:`PublishThread`).
         """
         if self.msg_type is not None and type(msg) is not self.msg_type:
             raise TypeError(
@@ -419,7 +436,7 @@ class Pub(Generic[M]):
             )
         with self._lock:
             if restamp:
-                msg = msg.stamped(self._seq)
+                msg = msg.stamped(self._seq, stamp_ns)
                 self._seq += 1
             self._pub.put(encode(msg))
             self.sent += 1
@@ -454,6 +471,7 @@ class _Queue(Generic[M]):
         self.received = 0
         self.dropped = 0
         self.last_rx_ns: int | None = None
+        self._wakeups: list[threading.Event] = []  # set on every push (InputTrigger)
 
     def _push(self, item: M) -> None:
         with self._cond:
@@ -464,6 +482,8 @@ class _Queue(Generic[M]):
             self.received += 1
             self.last_rx_ns = time.monotonic_ns()
             self._cond.notify()
+        for event in self._wakeups:
+            event.set()
 
     @property
     def latest(self) -> M | None:
@@ -513,6 +533,105 @@ class Inbox(_Queue[M]):
         super().__init__(mode, stopping)
         self.key = key
         self.msg_type = msg_type
+
+
+class InputTrigger:
+    """Fresh input on a set of inboxes, for input-triggered ticks (:class:`FixedRateLoop`).
+
+    A stream is *live* when its inbox received something within ``live_s``; the trigger is
+    :meth:`ready` when at least one stream is live and every live one holds an unread item
+    (both arms' setpoints of one interpolator tick, not just the first to arrive), and
+    :meth:`expecting` while a stream is live.
+
+    Parameters
+    ----------
+    inboxes : sequence of Inbox
+        The control inputs (usually "latest" inboxes).
+    live_s : float
+        How recent the last item of a live stream is (s), e.g. 1.5 periods of the sender.
+    """
+
+    def __init__(self, inboxes: list[_Queue[Any]], live_s: float) -> None:
+        if not inboxes or not live_s > 0:
+            raise ValueError(f"InputTrigger: need inboxes and live_s > 0, got {live_s}")
+        self._inboxes = list(inboxes)
+        self._live_ns = int(live_s * 1e9)
+        self._event = threading.Event()
+        for inbox in self._inboxes:
+            inbox._wakeups.append(self._event)
+
+    def _live(self, now_ns: int) -> list[_Queue[Any]]:
+        live_ns = self._live_ns
+        return [
+            inbox
+            for inbox in self._inboxes
+            if inbox.last_rx_ns is not None and now_ns - inbox.last_rx_ns <= live_ns
+        ]
+
+    def ready(self) -> bool:
+        """Every live stream has an unread item (and one stream at least is live)."""
+        live = self._live(time.monotonic_ns())
+        return bool(live) and all(len(inbox) for inbox in live)
+
+    def expecting(self) -> bool:
+        """A stream is live."""
+        return bool(self._live(time.monotonic_ns()))
+
+    def wait(self, timeout_ns: int) -> None:
+        """Block until an inbox receives something, or ``timeout_ns`` passed."""
+        self._event.wait(max(timeout_ns, 0) / 1e9)
+        self._event.clear()
+
+
+class PublishThread:
+    """Puts messages on behalf of a control thread: a ring of one per publisher.
+
+    :meth:`offer` records ``(factory, stamp)`` for a publisher, replacing (and counting in
+    :attr:`overwritten`) one not yet sent, and returns at once; the thread calls the factory,
+    stamps the message with the offer's time and puts it. Made by :meth:`Node.publish_thread`.
+    """
+
+    def __init__(self, name: str, log: logging.Logger) -> None:
+        self.log = log
+        self.overwritten: dict[str, int] = {}
+        self._pending: dict[int, tuple[Pub[Any], Callable[[], Any], int]] = {}
+        self._lock = threading.Lock()
+        self._event = threading.Event()
+        self._closing = False
+        self._thread = threading.Thread(target=self._run, name=f"{name}-publish", daemon=True)
+        self._thread.start()
+
+    def offer(self, pub: Pub[M], make: Callable[[], M], stamp_ns: int | None = None) -> None:
+        """Have ``make()`` published on ``pub``, stamped ``stamp_ns`` (default: now)."""
+        stamp = time.monotonic_ns() if stamp_ns is None else stamp_ns
+        with self._lock:
+            if id(pub) in self._pending:
+                self.overwritten[pub.key] = self.overwritten.get(pub.key, 0) + 1
+            self._pending[id(pub)] = (pub, make, stamp)
+        self._event.set()
+
+    def _run(self) -> None:
+        while True:
+            self._event.wait(0.05)
+            self._event.clear()
+            with self._lock:
+                items = list(self._pending.values())
+                self._pending.clear()
+                closing = self._closing
+            for pub, make, stamp in items:
+                try:
+                    pub.put(make(), stamp_ns=stamp)
+                except Exception:  # a failing put must not kill the thread
+                    self.log.exception("publishing on %s failed", pub.key)
+            if closing and not items:
+                return
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Send what is pending, then end the thread."""
+        with self._lock:
+            self._closing = True
+        self._event.set()
+        self._thread.join(timeout_s)
 
 
 @dataclass(frozen=True)
@@ -595,6 +714,7 @@ class Node:
         self._token: zenoh.LivelinessToken | None = None
         self._heartbeat_thread: threading.Thread | None = None
         self._servers: list[threading.Thread] = []
+        self._publish_thread: PublishThread | None = None
         self._started_ns = time.monotonic_ns()
 
     # ----------------------------------------------------------------- to override
@@ -680,6 +800,12 @@ class Node:
         self._zsubs.append(session.declare_subscriber(key, handler))
         self._inboxes.append(inbox)
         return inbox
+
+    def publish_thread(self) -> PublishThread:
+        """The node's :class:`PublishThread` (started on first use, closed at shutdown)."""
+        if self._publish_thread is None:
+            self._publish_thread = PublishThread(self.name, self.log)
+        return self._publish_thread
 
     def subscribe_raw(self, key_expr: str, mode: str = "fifo") -> RawInbox:
         """Subscribe to ``key_expr`` (wildcards allowed) without decoding."""
@@ -787,6 +913,9 @@ class Node:
             out[f"dropped[{inbox.key}]"] = inbox.dropped
         for pub in self._pubs:
             out[f"sent[{pub.key}]"] = pub.sent
+        if self._publish_thread is not None:
+            for key, n in self._publish_thread.overwritten.items():
+                out[f"publish_overwritten[{key}]"] = n
         total = 0
         for (key, reason), n in self.rejects.counts().items():
             out[f"rejected.{reason}[{key}]"] = n
@@ -795,8 +924,13 @@ class Node:
         out["rejected"] = total
         return out
 
-    def loop_ticks(self, loop: FixedRateLoop) -> Iterator[TickInfo]:
+    def loop_ticks(
+        self, loop: FixedRateLoop, trigger: InputTrigger | None = None
+    ) -> Iterator[TickInfo]:
         """The ticks of ``loop`` until :attr:`stopping`; its statistics go into Stats.
+
+        With ``trigger`` a tick starts as soon as fresh input is ready (the loop's clock is
+        the fallback and the bound on the rate, see :mod:`runtime.control.loop`).
 
         A snapshot of the loop statistics is taken in the loop's own thread (so its CPU
         fraction is the loop thread's) once per heartbeat period, after the tick's body, and
@@ -805,7 +939,7 @@ class Node:
         self.attach_loop(loop)
         period_ns = int(1e9 / self.context.heartbeat_hz)
         next_snapshot = time.monotonic_ns() + period_ns
-        for tick in loop.ticks(self.stopping):
+        for tick in loop.ticks(self.stopping, trigger=trigger):
             yield tick
             if time.monotonic_ns() >= next_snapshot:
                 self.update_loop_stats(loop)
@@ -906,6 +1040,8 @@ class Node:
             self._heartbeat_thread.join(timeout=5.0)
         for worker in self._servers:
             worker.join(timeout=5.0)
+        if self._publish_thread is not None:
+            self._publish_thread.close()
         for loop in self._loops:
             self._log_loop_stats(loop)
         try:
@@ -968,10 +1104,13 @@ class Node:
         self._loop_snapshots[id(loop)] = snap
         self.log.info(
             "loop %s: %d ticks at %.0f Hz in %.1f s, overruns %d, skipped %d, late>1ms %d, "
-            "lateness p50 %.1f us p99 %.1f us max %.1f us, jitter p99 %.1f us, cpu %.0f%%",
+            "lateness p50 %.1f us p99 %.1f us max %.1f us, jitter p99 %.1f us, "
+            "tick p50 %.1f us p99 %.1f us max %.1f us, triggered %d, cpu %.0f%%",
             snap.name, snap.ticks, snap.rate_hz, snap.wall_s, snap.overruns, snap.skipped,
             snap.late_over_1ms, snap.lateness_p50_ns / 1e3, snap.lateness_p99_ns / 1e3,
-            snap.lateness_max_ns / 1e3, snap.jitter_p99_ns / 1e3, 100 * snap.cpu_fraction,
+            snap.lateness_max_ns / 1e3, snap.jitter_p99_ns / 1e3, snap.tick_p50_ns / 1e3,
+            snap.tick_p99_ns / 1e3, snap.tick_max_ns / 1e3, snap.triggered,
+            100 * snap.cpu_fraction,
         )  # fmt: skip
 
     def _require_session(self) -> zenoh.Session:

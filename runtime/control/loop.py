@@ -42,10 +42,26 @@ that have also passed are *skipped* (never run) and the loop re-anchors on the n
 point, so it does not fire a burst of catch-up ticks. The grid itself is kept: deadlines stay
 ``t_0 + k * T``.
 
+Input-triggered ticks: ``ticks(stop, trigger=...)`` (or ``wait(trigger)``) with a
+:class:`Trigger` (fresh input on the node's control inboxes) starts a tick as soon as the
+trigger is ready instead of at the deadline, so a stage does not sit on fresh data until its
+next grid point. The clock stays the fallback and the bound: a triggered tick starts no sooner
+than ``T - early`` after the previous one (``early_us``, default a quarter of the period: at
+most 1.33x the nominal rate for a moment, never more), and a tick whose input is expected
+(:meth:`Trigger.expecting`: a stream is live) waits up to ``grace_us`` (default a quarter of the
+period) past its deadline for it before running without it. A triggered tick re-anchors the
+grid on itself (the next deadline is one period later), so the loop follows the phase of its
+input; its lateness is 0 and it is counted in ``triggered``.
+
+Phase shift: :meth:`FixedRateLoop.shift_phase` moves the grid by a few microseconds (the
+caller bounds it), and :class:`PhaseLock` computes the shift that keeps a periodic input
+arriving ``lead`` before the tick that uses it (the interpolator locks onto the master's poses).
+
 Statistics (since construction or :meth:`~FixedRateLoop.reset_stats`) live in fixed-size
 log-spaced histograms, so memory stays bounded for long runs: lateness of each tick relative to
-its deadline, period jitter ``|dt - T|`` between consecutive ticks, overruns, skipped ticks,
-ticks more than 1 ms late, time spent spinning and thread CPU time.
+its deadline, period jitter ``|dt - T|`` between consecutive ticks, the tick's duration (from
+the tick's start to the next call of ``wait``: the body), overruns, skipped ticks, ticks more
+than 1 ms late, triggered ticks, time spent spinning and thread CPU time.
 
 The clock is injectable (:class:`Clock`); :class:`ManualClock` is a deterministic clock for tests
 that never really sleeps.
@@ -53,6 +69,7 @@ that never really sleeps.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import math
@@ -73,10 +90,14 @@ __all__ = [
     "LogHistogram",
     "LoopStatsSnapshot",
     "ManualClock",
+    "PhaseLock",
     "StopFlag",
     "SystemClock",
     "TickInfo",
+    "Trigger",
     "get_timer_slack_ns",
+    "set_cpu_affinity",
+    "set_process_realtime",
     "set_realtime_priority",
     "set_timer_slack_ns",
 ]
@@ -257,6 +278,59 @@ def set_realtime_priority(priority: int) -> bool:
     return True
 
 
+def set_process_realtime(priority: int, pid: int = 0) -> int | None:
+    """Switch every thread of process ``pid`` (0: this one) to ``SCHED_FIFO`` at ``priority``.
+
+    A real-time loop thread alone is not enough in Python: the threads that receive its input
+    (Zenoh's, the subscription callbacks) and publish its output share the GIL with it, and a
+    preempted one holds the chain up. Threads created later inherit the policy of their
+    creator.
+
+    Returns
+    -------
+    int or None
+        The number of threads switched; None when the system refuses (no privilege), has no
+        ``SCHED_FIFO`` or no ``/proc/PID/task`` (nothing is changed then, or only some).
+    """
+    if isinstance(priority, bool) or not isinstance(priority, int) or not 1 <= priority <= 99:
+        raise ValueError(
+            f"set_process_realtime: priority must be an int in 1..99, got {priority!r}"
+        )
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+        return None
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid or os.getpid()}/task")]
+    except OSError:
+        return None
+    done = 0
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except ProcessLookupError:  # the thread ended meanwhile
+            continue
+        except OSError:
+            return None
+        done += 1
+    return done
+
+
+def set_cpu_affinity(cpus: list[int] | tuple[int, ...], pid: int = 0) -> bool:
+    """Pin every thread of process ``pid`` (0: this one) to ``cpus``; False where refused."""
+    if not hasattr(os, "sched_setaffinity"):
+        return False
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid or os.getpid()}/task")]
+    except OSError:
+        tids = [pid]
+    try:
+        for tid in tids:
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setaffinity(tid, set(cpus))
+    except OSError:
+        return False
+    return True
+
+
 def get_timer_slack_ns() -> int | None:
     """The calling thread's timer slack in nanoseconds, or None where it cannot be read."""
     libc = _get_libc()
@@ -370,6 +444,67 @@ class StopFlag(Protocol):
     def is_set(self) -> bool: ...
 
 
+class Trigger(Protocol):
+    """What an input-triggered loop asks of its inputs (``runtime.bus.node.InputTrigger``)."""
+
+    def ready(self) -> bool:
+        """True when fresh input is there for every live input stream."""
+        ...
+
+    def expecting(self) -> bool:
+        """True while an input stream is live (a tick then waits up to the grace for it)."""
+        ...
+
+    def wait(self, timeout_ns: int) -> None:
+        """Block until new input may have arrived, or ``timeout_ns`` passed."""
+        ...
+
+
+class PhaseLock:
+    """Keeps a periodic input arriving ``lead_ns`` before the tick that consumes it.
+
+    Each call of :meth:`update` takes the wait of one input (the consuming tick's start minus
+    the input's arrival, in ``[0, T)``) and returns the grid shift to apply
+    (:meth:`FixedRateLoop.shift_phase`): ``gain`` times the error to ``lead_ns``, wrapped to
+    half a period either way and clamped to ``max_shift_ns``, so a tick is never shortened or
+    lengthened by more than that (a rate error of ``max_shift_ns / T`` for that tick).
+
+    Parameters
+    ----------
+    period_ns : float
+        The loop's period.
+    lead_ns : int
+        Wanted wait between an input's arrival and its tick (absorbs the arrival jitter).
+    gain : float
+        Fraction of the error corrected per input, in (0, 1].
+    max_shift_ns : int
+        Largest shift per input.
+    """
+
+    def __init__(
+        self, period_ns: float, lead_ns: int, gain: float = 0.3, max_shift_ns: int = 50_000
+    ) -> None:
+        if not period_ns > 0 or not 0 <= lead_ns < period_ns:
+            raise ValueError(
+                f"PhaseLock: need 0 <= lead_ns < period_ns, got {lead_ns}, {period_ns}"
+            )
+        if not 0.0 < gain <= 1.0 or max_shift_ns < 0:
+            raise ValueError(f"PhaseLock: gain in (0, 1], max_shift_ns >= 0; got {gain}, "
+                             f"{max_shift_ns}")  # fmt: skip
+        self.period_ns = float(period_ns)
+        self.lead_ns = int(lead_ns)
+        self.gain = float(gain)
+        self.max_shift_ns = int(max_shift_ns)
+
+    def update(self, wait_ns: int) -> int:
+        """The grid shift (ns; negative: ticks earlier) for one input that waited ``wait_ns``."""
+        error = (wait_ns - self.lead_ns) % self.period_ns  # in [0, T)
+        if error > self.period_ns / 2:
+            error -= self.period_ns  # the tick came too soon after the input: later
+        shift = -self.gain * error  # waited too long: ticks earlier
+        return int(max(-self.max_shift_ns, min(self.max_shift_ns, shift)))
+
+
 @dataclass(frozen=True)
 class TickInfo:
     """One tick of a :class:`FixedRateLoop`.
@@ -392,6 +527,8 @@ class TickInfo:
     skipped : int
         Grid points after this tick that were dropped because this tick ran more than a
         period late; the next tick is ``index + skipped + 1``.
+    triggered : bool
+        The tick was started by its :class:`Trigger` (fresh input), not by the deadline.
     """
 
     index: int
@@ -401,6 +538,7 @@ class TickInfo:
     dt_ns: int
     overrun: bool
     skipped: int
+    triggered: bool = False
 
 
 @dataclass(frozen=True)
@@ -408,7 +546,9 @@ class LoopStatsSnapshot:
     """Statistics of a :class:`FixedRateLoop` since construction or the last reset.
 
     Times are in nanoseconds unless the name says otherwise. Percentiles come from log-spaced
-    histograms (about 2 % resolution); maxima are exact.
+    histograms (about 2 % resolution); maxima are exact. ``tick_*_ns`` is the duration of the
+    tick's body (from :meth:`FixedRateLoop.wait` returning to its next call); ``triggered``
+    counts the ticks started by fresh input (:class:`Trigger`).
     """
 
     name: str
@@ -425,6 +565,10 @@ class LoopStatsSnapshot:
     jitter_p50_ns: int
     jitter_p99_ns: int
     jitter_max_ns: int
+    tick_p50_ns: int
+    tick_p99_ns: int
+    tick_max_ns: int
+    triggered: int
     spin_margin_ns: int
     spin_fraction: float
     cpu_fraction: float
@@ -463,6 +607,10 @@ class FixedRateLoop:
         Quantile of the recent sleep overshoot the adaptive margin follows (0 < q <= 1).
     spin_guard_us : float
         Added to that quantile.
+    early_us, grace_us : float or None
+        Input-triggered ticks (a :class:`Trigger` given to :meth:`wait` or :meth:`ticks`):
+        how long before its deadline fresh input may start a tick, and how long past it a tick
+        waits for input that is expected; None: a quarter of the period each.
     clock : Clock, optional
         Time source and sleep; :class:`SystemClock` by default, :class:`ManualClock` in tests.
     """
@@ -479,6 +627,8 @@ class FixedRateLoop:
         spin_max_us: float = DEFAULT_SPIN_MAX_US,
         spin_quantile: float = DEFAULT_SPIN_QUANTILE,
         spin_guard_us: float = DEFAULT_SPIN_GUARD_US,
+        early_us: float | None = None,
+        grace_us: float | None = None,
         clock: Clock | None = None,
     ) -> None:
         self.rate_hz = _check_positive("rate_hz", rate_hz)
@@ -497,6 +647,13 @@ class FixedRateLoop:
         self.spin_max_ns = int(hi * 1_000)
         self.spin_quantile = float(spin_quantile)
         self.spin_guard_ns = int(_check_non_negative("spin_guard_us", spin_guard_us) * 1_000)
+        quarter_us = self.period_ns / 4_000
+        early = quarter_us if early_us is None else _check_non_negative("early_us", early_us)
+        grace = quarter_us if grace_us is None else _check_non_negative("grace_us", grace_us)
+        if early * 1_000 >= self.period_ns:
+            raise ValueError(f"FixedRateLoop: early_us={early} must be below the period")
+        self.early_ns = int(early * 1_000)
+        self.grace_ns = int(grace * 1_000)
         initial = DEFAULT_SPIN_US if self.adaptive else float(spin_us)  # type: ignore[arg-type]
         if self.adaptive:
             initial = min(max(initial * 1_000, self.spin_min_ns), self.spin_max_ns) / 1_000
@@ -528,6 +685,8 @@ class FixedRateLoop:
         self._ticks_since_adapt = 0
         self._lateness = LogHistogram()
         self._jitter = LogHistogram()
+        self._duration = LogHistogram()
+        self._in_tick = False  # a tick was returned and its body has not ended yet
         self.reset_stats()
 
     # ----------------------------------------------------------------------------- schedule
@@ -547,39 +706,56 @@ class FixedRateLoop:
             self._anchor_index = self._next_index
         self._anchor_ns = None
         self._last_now_ns = None
+        self._in_tick = False
+
+    def shift_phase(self, delta_ns: int) -> None:
+        """Move every later deadline by ``delta_ns`` (negative: sooner); the rate is kept.
+
+        The caller bounds the shift (:class:`PhaseLock`): the tick after it is that much
+        shorter or longer. No-op before the loop started.
+        """
+        if self._anchor_ns is not None:
+            self._anchor_ns += int(delta_ns)
 
     # ------------------------------------------------------------------------------ waiting
 
-    def wait(self) -> TickInfo:
-        """Block until the next deadline and return the tick.
+    def wait(self, trigger: Trigger | None = None) -> TickInfo:
+        """Block until the next deadline (or, with ``trigger``, fresh input) and return the tick.
 
         The first call starts the grid (``t_0`` = now) and returns tick 0 at once.
         """
-        tick = self._wait(None)
+        tick = self._wait(None, trigger)
         assert tick is not None
         return tick
 
     def ticks(
-        self, stop: StopFlag | None = None, max_ticks: int | None = None
+        self,
+        stop: StopFlag | None = None,
+        max_ticks: int | None = None,
+        trigger: Trigger | None = None,
     ) -> Iterator[TickInfo]:
         """Iterate over ticks until ``stop.is_set()`` or ``max_ticks`` ticks were produced.
 
         Long sleeps (slow rates) are cut into 20 ms slices so a stop request is seen quickly.
+        With ``trigger`` a tick starts when fresh input is ready (module docstring).
         """
         produced = 0
         while max_ticks is None or produced < max_ticks:
             if stop is not None and stop.is_set():
                 return
-            tick = self._wait(stop)
+            tick = self._wait(stop, trigger)
             if tick is None:
                 return
             produced += 1
             yield tick
 
-    def _wait(self, stop: StopFlag | None) -> TickInfo | None:
+    def _wait(self, stop: StopFlag | None, trigger: Trigger | None = None) -> TickInfo | None:
         clock = self.clock
         self._configure_thread()
         now = clock.now_ns()
+        if self._in_tick and self._last_now_ns is not None:
+            self._duration.add(now - self._last_now_ns)
+        self._in_tick = False
         if self._anchor_ns is None:
             self._anchor_ns = now
             self._anchor_index = self._next_index
@@ -589,11 +765,56 @@ class FixedRateLoop:
         index = self._next_index
         deadline = self.deadline_ns(index)
         overrun = now > deadline
+        if trigger is not None and self._last_now_ns is not None:
+            return self._wait_triggered(index, deadline, now, overrun, stop, trigger)
         if not overrun:
             now = self._sleep_until(deadline, now, stop)
             if now is None:
                 return None
         return self._finish_tick(index, deadline, now, overrun)
+
+    def _wait_triggered(
+        self,
+        index: int,
+        deadline: int,
+        now: int,
+        overrun: bool,
+        stop: StopFlag | None,
+        trigger: Trigger,
+    ) -> TickInfo | None:
+        """Wait for fresh input between ``T - early`` after the last tick and the deadline
+        (plus the grace while input is expected); sleep only, no spin (the input's callback
+        needs the GIL)."""
+        clock = self.clock
+        assert self._last_now_ns is not None
+        earliest = self._last_now_ns + round(self.period_ns) - self.early_ns
+        limit = deadline + (self.grace_ns if trigger.expecting() else 0)
+        while True:
+            if now >= earliest and trigger.ready():
+                return self._finish_triggered(index, deadline, now, overrun)
+            if now >= limit:
+                return self._finish_tick(index, deadline, now, overrun)
+            if stop is not None and stop.is_set():
+                return None
+            if now < earliest:
+                clock.sleep_ns(min(earliest - now, _STOP_POLL_NS))
+            else:
+                trigger.wait(min(limit - now, _STOP_POLL_NS))
+            now = clock.now_ns()
+
+    def _finish_triggered(self, index: int, deadline: int, now: int, overrun: bool) -> TickInfo:
+        """A tick started by input: the grid re-anchors on it (next deadline one period on)."""
+        self._anchor_ns = now
+        self._anchor_index = index
+        self._next_index = index + 1
+        assert self._last_now_ns is not None
+        dt = now - self._last_now_ns
+        self._last_now_ns = now
+        self._in_tick = True
+        self._triggered += 1
+        lateness = max(0, now - deadline)
+        self._record_tick(lateness, dt, overrun, 0)
+        return TickInfo(index, deadline, now, lateness, dt, overrun, 0, triggered=True)
 
     def _sleep_until(self, deadline: int, now: int, stop: StopFlag | None) -> int | None:
         """Sleep to ``deadline - margin``, spin to ``deadline``; return the wake time."""
@@ -630,6 +851,7 @@ class FixedRateLoop:
         self._next_index = index + skipped + 1
         dt = 0 if self._last_now_ns is None else now - self._last_now_ns
         self._last_now_ns = now
+        self._in_tick = True
         self._record_tick(lateness, dt, overrun, skipped)
         return TickInfo(index, deadline, now, lateness, dt, overrun, skipped)
 
@@ -687,8 +909,10 @@ class FixedRateLoop:
         self._skipped = 0
         self._late_over_1ms = 0
         self._spin_ns = 0
+        self._triggered = 0
         self._lateness.reset()
         self._jitter.reset()
+        self._duration.reset()
         started = self._anchor_ns is not None
         self._stats_start_ns: int | None = self.clock.now_ns() if started else None
         self._stats_cpu_start_ns = self.clock.cpu_ns() if started else 0
@@ -701,7 +925,7 @@ class FixedRateLoop:
         else:
             wall_ns = self.clock.now_ns() - self._stats_start_ns
             cpu_ns = self.clock.cpu_ns() - self._stats_cpu_start_ns
-        lat, jit = self._lateness, self._jitter
+        lat, jit, dur = self._lateness, self._jitter, self._duration
         return LoopStatsSnapshot(
             name=self.name,
             rate_hz=self.rate_hz,
@@ -719,6 +943,10 @@ class FixedRateLoop:
             jitter_p50_ns=jit.percentile(0.50),
             jitter_p99_ns=jit.percentile(0.99),
             jitter_max_ns=jit.max_value or 0,
+            tick_p50_ns=dur.percentile(0.50),
+            tick_p99_ns=dur.percentile(0.99),
+            tick_max_ns=dur.max_value or 0,
+            triggered=self._triggered,
             spin_margin_ns=self.spin_margin_ns,
             spin_fraction=self._spin_ns / wall_ns if wall_ns > 0 else 0.0,
             cpu_fraction=cpu_ns / wall_ns if wall_ns > 0 else 0.0,

@@ -94,16 +94,23 @@ def test_measured_tips_follow_a_1khz_setpoint_stream(
     np.testing.assert_allclose(x_axis, shaft / np.linalg.norm(shaft), atol=1e-6)
 
     streamer = Streamer(bus, circle).start()
-    wait_until(lambda: len(streamer.sent) > 3000, 15, "1.5 s of setpoints sent")
-    streamer.stop()
 
-    sent_right = {s.position for s in streamer.sent if s.arm == "right"}
+    def moving_states() -> list[SlaveState]:
+        sent = list(streamer.sent)
+        sent_right = {s.position for s in sent if s.arm == "right"}
+        return [
+            s
+            for s in list(states["right"])
+            if s.stamp_ns / 1e9 > sent[0].t + 0.02 and tuple(s.setpoint_position) in sent_right
+        ]
+
+    # Stream until the slave applied 1000 streamed setpoints (1 s idle; a loaded machine takes
+    # longer), instead of a fixed number of setpoints sent.
+    wait_until(lambda: len(streamer.sent) > 3000, 15, "1.5 s of setpoints sent")
+    wait_until(lambda: len(moving_states()) > 1000, 30, "1000 streamed setpoints applied")
+    streamer.stop()
     t0 = streamer.t0
-    moving = [
-        s
-        for s in list(states["right"])
-        if s.stamp_ns / 1e9 > streamer.sent[0].t + 0.02 and tuple(s.setpoint_position) in sent_right
-    ]
+    moving = moving_states()
     assert len(moving) > 1000, f"only {len(moving)} states applied a streamed setpoint"
     # Same tick: the core reaches each setpoint within its step, except for a few steps after
     # a stall (a jump of several setpoints is caught up at the joints' force limits).
