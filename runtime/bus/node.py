@@ -120,7 +120,12 @@ from runtime.bus.messages import (
     encode,
 )
 from runtime.bus.zenoh_config import ZenohSection
-from runtime.control.loop import FixedRateLoop, LoopStatsSnapshot, TickInfo
+from runtime.control.loop import (
+    FixedRateLoop,
+    LoopStatsSnapshot,
+    TickInfo,
+    set_process_realtime,
+)
 
 __all__ = [
     "ENTRY_POINT_GROUP",
@@ -146,6 +151,10 @@ ENTRY_POINT_GROUP = "lfd.nodes"
 LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 FORCE_EXIT_AFTER_S = 1.0  # a repeated signal later than this after the first forces the exit
+REALTIME_SWITCH_INTERVAL_S = 1e-4
+"""GIL switch interval of a process running a fixed-rate loop: a thread waiting for the GIL
+(a subscription callback, the publisher thread, the loop itself after its sleep) gets it
+within about this time instead of Python's default 5 ms."""
 
 M = TypeVar("M", bound=Message)
 _log = logging.getLogger(__name__)
@@ -715,6 +724,7 @@ class Node:
         self._heartbeat_thread: threading.Thread | None = None
         self._servers: list[threading.Thread] = []
         self._publish_thread: PublishThread | None = None
+        self._rt: tuple[int, int] | None = None  # (requested, applied or 0) SCHED_FIFO
         self._started_ns = time.monotonic_ns()
 
     # ----------------------------------------------------------------- to override
@@ -937,6 +947,7 @@ class Node:
         published by the heartbeat thread; a summary line is logged at shutdown.
         """
         self.attach_loop(loop)
+        self._make_realtime(loop)
         period_ns = int(1e9 / self.context.heartbeat_hz)
         next_snapshot = time.monotonic_ns() + period_ns
         for tick in loop.ticks(self.stopping, trigger=trigger):
@@ -945,6 +956,24 @@ class Node:
                 self.update_loop_stats(loop)
                 next_snapshot = time.monotonic_ns() + period_ns
         self.update_loop_stats(loop)
+
+    def _make_realtime(self, loop: FixedRateLoop) -> None:
+        """A loop node: short GIL switch interval; with ``rt_priority`` every thread of the
+        process to SCHED_FIFO (the loop's inputs and outputs run on other threads). A refusal
+        is logged and reported in Stats (gauge ``rt_priority`` 0, ``rt_priority_requested``)."""
+        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+        if loop.rt_priority is None:
+            return
+        threads = set_process_realtime(loop.rt_priority)
+        self._rt = (loop.rt_priority, loop.rt_priority if threads is not None else 0)
+        if threads is None:
+            self.log.warning(
+                "rt_priority %d refused (SCHED_FIFO needs root, CAP_SYS_NICE or an "
+                "RLIMIT_RTPRIO): running under the normal policy",
+                loop.rt_priority,
+            )
+        else:
+            self.log.info("SCHED_FIFO %d for %d threads", loop.rt_priority, threads)
 
     def attach_loop(self, loop: FixedRateLoop) -> None:
         """Report ``loop``'s statistics in Stats and at shutdown (done by :meth:`loop_ticks`).
@@ -1089,15 +1118,18 @@ class Node:
 
     def _stats_message(self) -> Stats:
         counters = self.counters()
+        gauges = self.gauges()
+        if self._rt is not None:
+            gauges["rt_priority_requested"], gauges["rt_priority"] = map(float, self._rt)
         snap = self._loop_snapshots.get(id(self._loops[0])) if self._loops else None
         if snap is None:
-            return Stats(node=self.name, counters=counters, gauges=self.gauges())
+            return Stats(node=self.name, counters=counters, gauges=gauges)
         for extra in self._loops[1:]:
             other = self._loop_snapshots.get(id(extra))
             if other is not None:
                 counters[f"loop.{other.name}.ticks"] = other.ticks
                 counters[f"loop.{other.name}.overruns"] = other.overruns
-        return Stats.from_loop(self.name, snap, counters=counters, gauges=self.gauges())
+        return Stats.from_loop(self.name, snap, counters=counters, gauges=gauges)
 
     def _log_loop_stats(self, loop: FixedRateLoop) -> None:
         snap = self._loop_snapshots.get(id(loop)) or loop.stats()

@@ -21,6 +21,8 @@ launcher does when a node fails::
     max_restarts = 3          # per node, with on_failure = "restart"
     restart_delay_s = 0.5     # pause before a restart
     sequential_start = false  # true: wait for each node to be alive before starting the next
+    realtime_cpus = []        # pin the real-time nodes (kinds with a fixed-rate loop) to these
+                              # cores, e.g. [1]; [] = no pinning (os.sched_setaffinity)
 
     [nodes.slave]             # one table per node, named by the table; start order = file order
     kind = "slave"            # a node kind of the entry-point group lfd.nodes, or "module:Class"
@@ -118,6 +120,7 @@ class LaunchSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     max_restarts: Annotated[int, Meta(ge=0)] = 3
     restart_delay_s: Annotated[float, Meta(ge=0)] = 0.5
     sequential_start: bool = False
+    realtime_cpus: tuple[Annotated[int, Meta(ge=0, le=4095)], ...] = ()
 
 
 @dataclass(frozen=True)

@@ -91,6 +91,7 @@ class NodeRun:
     exit_code: int | None = None
     stopped_by: str = ""  # how the last process ended: "", SIGINT, SIGTERM, SIGKILL, exited
     pids: list[int] = field(default_factory=list)
+    pinned: tuple[int, ...] = ()
     tail: deque[str] = field(default_factory=lambda: deque(maxlen=TAIL_LINES))
     reader: threading.Thread | None = None
 
@@ -215,6 +216,7 @@ class Launcher:
         self.session: Any = None
         self._subscribers: list[Any] = []
         self._child_setup = _child_setup_factory()
+        self.notes: list[str] = []
         self.started_at = time.monotonic()
         self.reason = ""
         self.before_stop: Callable[[Launcher], None] | None = None
@@ -430,6 +432,7 @@ class Launcher:
             log.close()
             raise
         r.proc = proc
+        self._pin(r, proc.pid)
         r.spawned_at = time.monotonic()
         r.alive_at = None
         r.exit_code = None
@@ -447,6 +450,26 @@ class Launcher:
         r.state = "starting"
         r.deadline = r.spawned_at + self.config.launch.start_timeout_s
         self.output.info(f"started {r.name} ({r.config.kind}), pid {proc.pid}")
+
+    def _pin(self, r: NodeRun, pid: int) -> None:
+        """``[launch] realtime_cpus``: pin a node with a fixed-rate loop to those cores.
+
+        Set on the new process's only thread before Python starts: the threads it creates
+        (Zenoh's, the loop's) inherit the affinity. A refusal is said and kept in the notes.
+        """
+        from runtime.control.loop import LoopParams
+
+        cpus = self.config.launch.realtime_cpus
+        if not cpus or not isinstance(r.config.params, LoopParams):
+            return
+        try:
+            os.sched_setaffinity(pid, set(cpus))
+        except (OSError, AttributeError) as exc:
+            note = f"{r.name}: pinning to cores {list(cpus)} refused ({exc})"
+            self.output.info(note)
+            self.notes.append(note)
+            return
+        r.pinned = tuple(cpus)
 
     def _reap(self, r: NodeRun) -> None:
         """Bookkeeping after the node's process ended."""
@@ -679,6 +702,7 @@ class Launcher:
                     "exit_code": r.exit_code,
                     "stopped_by": r.stopped_by,
                     "state": r.state,
+                    "pinned": list(r.pinned),
                     "stats": _stats_summary(self.first_stats.get(r.name), self.stats.get(r.name)),
                 }
             )
@@ -691,6 +715,7 @@ class Launcher:
             "wall_s": round(time.monotonic() - self.started_at, 3),
             "rendezvous": self.rendezvous,
             "nodes": nodes,
+            "notes": [*self.notes, *_realtime_notes(nodes)],
         }
 
     @staticmethod
@@ -723,9 +748,16 @@ def _stats_summary(first: dict[str, Any] | None, last: dict[str, Any] | None) ->
             "lateness_p99_ns",
             "lateness_max_ns",
             "jitter_p99_ns",
+            "tick_p50_ns",
+            "tick_p99_ns",
+            "tick_max_ns",
         )
         if k in last
     }
+    gauges = last.get("gauges") or {}
+    if "rt_priority_requested" in gauges:
+        out["rt_priority_requested"] = int(gauges["rt_priority_requested"])
+        out["rt_priority"] = int(gauges.get("rt_priority", 0))
     out["measured_rate_hz"] = None
     if (
         first is not None
@@ -737,12 +769,28 @@ def _stats_summary(first: dict[str, Any] | None, last: dict[str, Any] | None) ->
     return out
 
 
+def _realtime_notes(nodes: list[dict[str, Any]]) -> list[str]:
+    """What the summary says of SCHED_FIFO: one line per node whose ``rt_priority`` was
+    refused (from its last Stats)."""
+    notes = []
+    for n in nodes:
+        s = n["stats"]
+        if s.get("rt_priority_requested") and not s.get("rt_priority"):
+            notes.append(
+                f"{n['name']}: rt_priority {s['rt_priority_requested']} refused by the system "
+                f"(needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO): ran under the normal policy"
+            )
+        elif s.get("rt_priority"):
+            notes.append(f"{n['name']}: SCHED_FIFO {s['rt_priority']} (every thread)")
+    return notes
+
+
 def format_summary(summary: dict[str, Any]) -> str:
     """The summary as a text table."""
     header = (
         f"{'node':<14} {'kind':<10} {'uptime s':>9} {'restarts':>8} {'exit':>5} "
         f"{'stop':<8} {'rate Hz':>8} {'meas Hz':>8} {'overruns':>8} "
-        f"{'late p50 us':>11} {'p99 us':>8} {'max us':>8}"
+        f"{'late p50 us':>11} {'p99 us':>8} {'max us':>8} {'tick p99 us':>11}"
     )
     lines = [
         f"== lfd launch summary: {summary['system']} ({summary['reason'] or 'ended'}), "
@@ -763,8 +811,9 @@ def format_summary(summary: dict[str, Any]) -> str:
             f"{exit_code:>5} {n['stopped_by'] or '-':<8} {rate:>8} "
             f"{'-' if measured is None else f'{measured:.1f}':>8} "
             f"{s.get('overruns', '-')!s:>8} {us('lateness_p50_ns'):>11} "
-            f"{us('lateness_p99_ns'):>8} {us('lateness_max_ns'):>8}"
+            f"{us('lateness_p99_ns'):>8} {us('lateness_max_ns'):>8} {us('tick_p99_ns'):>11}"
         )
+    lines.extend(summary.get("notes", []))
     return "\n".join(lines)
 
 

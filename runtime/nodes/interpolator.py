@@ -43,6 +43,15 @@ clock instead of lagging behind the input by the stall. Input that stops for
 ``stale_after_s`` brings the arm to rest within the limits; it resumes from its current state
 when input returns.
 
+Phase lock (teleop, ``phase_lead_us`` > 0, default 150 us): a master publishes its poses on a
+fixed grid of its own (200 Hz), so each pose used to wait 0-1 ms (0.5 ms on average) for the
+interpolator's next tick. The node measures that wait for every fresh pose and shifts its
+grid (:class:`~runtime.control.loop.PhaseLock`: a third of the error per pose, at most
+``phase_max_shift_us`` = 50 us per pose, i.e. one tick 5 % shorter or longer) until poses arrive
+``phase_lead_us`` before the tick that uses them; the lead absorbs the delivery jitter. The
+rate stays ``rate_hz``; Ruckig still advances one period per tick. Counted in
+``phase_shift_us`` (the total shift) and the gauge ``pose_wait_us`` (the last pose's wait).
+
 Emergency stop: an :class:`~runtime.bus.messages.EmergencyStop` on ``{prefix}/safety/estop``
 brakes every arm at once from its current state (Ruckig's velocity interface with the
 ``estop_acceleration`` and ``estop_jerk`` limits), the node goes to ``FAULT`` and drops every
@@ -90,7 +99,7 @@ from runtime.control.interpolation import (
     StampMapper,
     Workspace,
 )
-from runtime.control.loop import LoopParams
+from runtime.control.loop import LoopParams, PhaseLock
 
 MEASURED_MAX_AGE_S = 1.0
 """A measured slave tip older than this is not used as the start of the first setpoint."""
@@ -157,6 +166,17 @@ class InterpolatorParams(LoopParams, frozen=True):
     estop_jerk: Annotated[
         float, Meta(ge=1e-6, description="jerk limit of an emergency stop (m/s^3)")
     ] = 1000.0
+    phase_lead_us: Annotated[
+        float,
+        Meta(
+            ge=0.0,
+            le=900.0,
+            description="teleop: lock the ticks this long after the poses arrive (us); 0 = off",
+        ),
+    ] = 150.0
+    phase_max_shift_us: Annotated[
+        float, Meta(ge=0.0, le=200.0, description="largest grid shift per pose (us)")
+    ] = 50.0
     max_catch_up_ticks: Annotated[
         int,
         Meta(
@@ -239,6 +259,9 @@ class InterpolatorNode(Node):
         self._error_now = dict.fromkeys(p.arms, 0.0)
         self._error_max = dict.fromkeys(p.arms, 0.0)
         self._reset_error_max = False
+        self._fresh_rx_ns: int | None = None  # arrival of the newest pose read this tick
+        self._pose_wait_us = 0.0
+        self._phase_shift_ns = 0
         self.log.info(
             "interpolator %s at %.0f Hz for %s: v %.3g m/s, a %.3g m/s^2, j %.3g m/s^3, "
             "horizon %.0f ms, stale after %.0f ms, workspace %s",
@@ -251,13 +274,28 @@ class InterpolatorNode(Node):
         """Tick until stopped: read inputs, update Ruckig, publish setpoints and faults."""
         p = self.params
         loop = p.make_loop(self.name)
+        lock = None
+        if p.mode == "teleop" and p.phase_lead_us > 0:
+            lock = PhaseLock(
+                loop.period_ns,
+                int(p.phase_lead_us * 1e3),
+                max_shift_ns=int(p.phase_max_shift_us * 1e3),
+            )
         last_index = None
         for tick in self.loop_ticks(loop):
             steps = 1 if last_index is None else tick.index - last_index
             last_index = tick.index
             if steps > 1:
                 self.count("catch_up_steps", steps - 1)
+            self._fresh_rx_ns = None
             self.step(time.monotonic_ns() / 1e9, min(max(steps, 1), p.max_catch_up_ticks))
+            if lock is not None and self._fresh_rx_ns is not None:
+                wait_ns = tick.now_ns - self._fresh_rx_ns
+                self._pose_wait_us = wait_ns / 1e3
+                if 0 <= wait_ns < loop.period_ns:  # a pose of this period, not a stale one
+                    shift = lock.update(wait_ns)
+                    loop.shift_phase(shift)
+                    self._phase_shift_ns += shift
 
     def step(self, now_s: float, steps: int = 1) -> dict[str, SetpointState | None]:
         """One tick at ``now_s`` (monotonic clock, s), ``steps`` periods after the previous one.
@@ -377,6 +415,8 @@ class InterpolatorNode(Node):
             if msg is None:
                 continue
             rx_ns = inbox.last_rx_ns
+            if rx_ns is not None and (self._fresh_rx_ns is None or rx_ns > self._fresh_rx_ns):
+                self._fresh_rx_ns = rx_ns
             if msg.clutch:
                 self.count("clutch")
                 self.core.mark_stale(arm)
@@ -442,6 +482,7 @@ class InterpolatorNode(Node):
             out[f"tracking_error_m.{arm}"] = self._error_now[arm]
             out[f"tracking_error_max_m.{arm}"] = self._error_max[arm]
             out[f"state.{arm}"] = float(ARM_STATES.index(self.core[arm].state))
+        out["pose_wait_us"] = float(self._pose_wait_us)
         self._reset_error_max = True
         return out
 
@@ -452,6 +493,7 @@ class InterpolatorNode(Node):
             return out
         for code, n in dict(self.core.fault_counts).items():
             out[f"faults.{code}"] = n
+        out["phase_shift_us"] = int(self._phase_shift_ns / 1e3)
         for interp in self.core.arms.values():
             for name, n in dict(interp.results).items():
                 out[f"ruckig.{name}"] = out.get(f"ruckig.{name}", 0) + n
