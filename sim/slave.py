@@ -27,6 +27,23 @@ fallback when no setpoint comes, and the bound on the step rate, see "Stepping o
    never delays a step; a state replaced before it was sent counts in
    ``publish_overwritten[KEY]``).
 
+Time-outs
+---------
+The default ``watchdog_s`` (0.25 s) and the interpolator's ``stale_after_s`` (0.25 s) come from
+the stall distribution of the project's 2-core VM (``tools/bench_stalls.py``, and the nodes'
+``lateness_max`` in ``tools/bench_teleop.py``): idle, a sleeping loop wakes within a few ms at
+p99.99 but a process still stalls for 20-60 ms a few times a minute; under load (load average
+5-16, other test runs) stalls of 50-280 ms appear in every 20 s run, which made the old 50 ms
+time-outs trip several times per run (4-12 ``stale_input`` stops per 5 s, watchdog faults that
+ended recordings). A stall shorter than 0.25 s is now ridden out without a fault. The trade-
+off: for up to ``watchdog_s`` after the interpolator died the slave holds its last setpoint (it
+never extrapolates, so the arm stands still on a stale command rather than moving), and for up
+to ``stale_after_s`` after the master went silent the interpolator keeps the arm where its
+input was predicted ``extrapolate_s`` (0.05 s) past the last pose, at rest: a stalled input
+moves the arm by at most ``v * (0.05 s + horizon_s)`` (6.5 mm at 0.05 m/s), however long the
+time-outs are (as with the old 50 ms stale time). A deployment that must stop sooner sets them
+lower in its launch file.
+
 Stepping on setpoints
 ---------------------
 An interpolator publishes both arms' setpoints once per tick; waiting for the slave's own next
@@ -40,11 +57,11 @@ physics by ``1 / rate_hz``.
 
 Watchdog and reset
 ------------------
-The watchdog (:class:`Watchdog`) watches every arm that has received a setpoint since the
-start or the last reset. When one of them gets no setpoint for longer than ``watchdog_s``
-(50 ms by default; 0 turns it off), the slave brings both arms to rest within their limits
-(:meth:`SlaveSim.rest`: hold the measured joints), publishes a ``watchdog`` FaultEvent, and goes
-to the CRTK operating state ``FAULT`` (in every SlaveState, in the heartbeat and on
+The watchdog (:class:`Watchdog`) watches every arm that has received a setpoint since the start
+or the last reset. When one of them gets no setpoint for longer than ``watchdog_s`` (250 ms by
+default, see "Time-outs"; 0 turns it off), the slave brings both arms to rest within their
+limits (:meth:`SlaveSim.rest`: hold the measured joints), publishes a ``watchdog`` FaultEvent,
+and goes to the CRTK operating state ``FAULT`` (in every SlaveState, in the heartbeat and on
 ``{prefix}/{node}/operating_state``, where the node also publishes ``ENABLED`` when it is set
 up and ``DISABLED`` when it stops). In FAULT, setpoints are received and counted
 (``setpoints_ignored``) but not applied.
@@ -103,7 +120,7 @@ class SlaveParams(LoopParams, frozen=True):
     )
     watchdog_s: Annotated[
         float, Meta(ge=0.0, description="setpoint silence (s) that faults the slave; 0 = off")
-    ] = 0.05
+    ] = 0.25
     publish_every: Annotated[
         int, Meta(ge=1, description="publish the measured state every N ticks")
     ] = 1

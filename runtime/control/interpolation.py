@@ -445,7 +445,13 @@ class ArmInterpolator:
         Box the targets must lie in; None accepts any finite target.
     stale_after_s : float
         Teleoperation input older than this (now minus the newest sample's stamp) is stale:
-        the arm stops.
+        the arm stops (a ``stale_input`` fault).
+    extrapolate_s : float or None
+        How far past the newest sample the input is predicted at its velocity (s); after that
+        the target stays at the last prediction, at rest (Ruckig brakes to it within the
+        limits), so a stall of the input moves the arm by at most ``v * (extrapolate_s +
+        horizon_s)`` however long ``stale_after_s`` is. None: ``stale_after_s`` (no cap
+        before the stop).
     horizon_s : float
         H of the module docstring: the prediction horizon and the shortest duration of each
         re-planned motion (s, >= 0; 0: time-optimal re-planning, which chatters).
@@ -469,6 +475,7 @@ class ArmInterpolator:
         velocity_filter_s: float = 0.005,
         feedforward: bool = True,
         arm: str = "",
+        extrapolate_s: float | None = None,
     ) -> None:
         self.limits = limits if limits is not None else Limits()
         if not isinstance(self.limits, Limits):
@@ -479,6 +486,11 @@ class ArmInterpolator:
             raise TypeError(f"workspace: expected a Workspace or None, got {workspace!r}")
         self.workspace = workspace
         self.stale_after_s = _positive("stale_after_s", stale_after_s)
+        self.extrapolate_s = (
+            self.stale_after_s
+            if extrapolate_s is None
+            else _non_negative("extrapolate_s", extrapolate_s)
+        )
         self.horizon_s = _non_negative("horizon_s", horizon_s)
         self.velocity_filter_s = _non_negative("velocity_filter_s", velocity_filter_s)
         self.feedforward = bool(feedforward)
@@ -723,11 +735,16 @@ class ArmInterpolator:
         if not self.feedforward:
             return list(p), list(p), [0.0, 0.0, 0.0]
         age = now_s - self._stamp  # < 0 while catching up through ticks before the sample
+        capped = age > self.extrapolate_s  # the input is late: its prediction stops, at rest
+        if capped:
+            age = self.extrapolate_s
         ahead = max(age + self.horizon_s - self.period_s, 0.0)
         ref = [p[i] + v[i] * age for i in range(3)]
         target = [p[i] + v[i] * ahead for i in range(3)]
         if self.workspace is not None:
             target = self.workspace.clip(target)
+        if capped:
+            return ref, target, [0.0, 0.0, 0.0]
         return ref, target, self._clamp_velocity(target, v)
 
     def _trajectory_target(
@@ -924,6 +941,7 @@ class Interpolator:
     arms : sequence of str
         Arm names (e.g. ``("right", "left")``), distinct.
     limits, rate_hz, workspace, stale_after_s, horizon_s, velocity_filter_s, feedforward
+    extrapolate_s
         As for :class:`ArmInterpolator`.
     fault_repeat_s : float
         :class:`FaultLimiter` period.
@@ -941,6 +959,7 @@ class Interpolator:
         velocity_filter_s: float = 0.005,
         feedforward: bool = True,
         fault_repeat_s: float = 1.0,
+        extrapolate_s: float | None = None,
     ) -> None:
         arms = tuple(arms)
         if not arms or len(set(arms)) != len(arms):
@@ -955,6 +974,7 @@ class Interpolator:
                 velocity_filter_s=velocity_filter_s,
                 feedforward=feedforward,
                 arm=arm,
+                extrapolate_s=extrapolate_s,
             )
             for arm in arms
         }

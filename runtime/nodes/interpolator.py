@@ -40,8 +40,11 @@ a live stream. When the loop skipped ticks (a stall), Ruckig is advanced through
 (``steps`` of :meth:`~runtime.control.interpolation.ArmInterpolator.tick`, at most
 ``max_catch_up_ticks``, counted in ``catch_up_steps``), so the setpoints stay on the wall
 clock instead of lagging behind the input by the stall. Input that stops for
-``stale_after_s`` brings the arm to rest within the limits; it resumes from its current state
-when input returns.
+``stale_after_s`` (0.25 s) brings the arm to rest within the limits (a ``stale_input`` fault; a
+late input is predicted at its velocity for at most ``extrapolate_s``, 0.05 s, then the arm
+brakes to that point, so a stall moves it by at most ``v * (extrapolate_s + horizon_s)``; the
+defaults' trade-off is in :mod:`sim.slave`); it resumes from its current state when input
+returns.
 
 Phase lock (teleop, ``phase_lead_us`` > 0, default 150 us): a master publishes its poses on a
 fixed grid of its own (200 Hz), so each pose used to wait 0-1 ms (0.5 ms on average) for the
@@ -138,7 +141,17 @@ class InterpolatorParams(LoopParams, frozen=True):
         bool, Meta(description="refuse targets outside the workspace box")
     ] = True
     stale_after_s: Annotated[
-        float, Meta(ge=0.001, le=10.0, description="input older than this stops the arm (s)")
+        float,
+        Meta(ge=0.001, le=10.0, description="input older than this stops the arm (s, a fault)"),
+    ] = 0.25
+    extrapolate_s: Annotated[
+        float,
+        Meta(
+            ge=0.0,
+            le=10.0,
+            description="predict a late input at most this far (s), then "
+            "brake to rest at that prediction",
+        ),
     ] = 0.05
     horizon_s: Annotated[
         float,
@@ -223,6 +236,7 @@ class InterpolatorNode(Node):
             rate_hz=p.rate_hz,
             workspace=p.workspace() if p.check_workspace else None,
             stale_after_s=p.stale_after_s,
+            extrapolate_s=min(p.extrapolate_s, p.stale_after_s),
             horizon_s=p.horizon_s,
             velocity_filter_s=p.velocity_filter_s,
             feedforward=p.feedforward,

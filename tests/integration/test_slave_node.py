@@ -220,7 +220,7 @@ def test_watchdog_faults_rests_and_resumes_only_after_reset(
     faults = bus.collect(keys.fault("slave"), FaultEvent)
     op_states = bus.collect(keys.operating_state("slave"), OperatingState)
     events = bus.publisher(keys.session_event())
-    slave = _slave(start)  # default watchdog_s = 0.05
+    slave = _slave(start, watchdog_s=0.05)
     fault, t_last = _stream_then_stop(bus, faults, op_states, events)
     latency = fault.stamp_ns / 1e9 - t_last
     print(f"watchdog fault {latency * 1e3:.1f} ms after the last setpoint (watchdog_s 50 ms)")

@@ -73,7 +73,7 @@ def test_watchdog_zero_timeout_is_off() -> None:
 
 def test_default_params_and_overrides() -> None:
     params = build_params(SlaveParams, {"rate_hz": 500, "publish_every": 2})
-    assert params.rate_hz == 500.0 and params.publish_every == 2 and params.watchdog_s == 0.05
+    assert params.rate_hz == 500.0 and params.publish_every == 2 and params.watchdog_s == 0.25
 
 
 @pytest.mark.parametrize(
