@@ -90,7 +90,7 @@ from runtime.bus.messages import (
     encode,
 )
 from runtime.bus.zenoh_config import ZenohSection
-from runtime.control.loop import FixedRateLoop, set_cpu_affinity, set_process_realtime
+from runtime.control.loop import FixedRateLoop
 from sim.scene import NOMINAL_LEFT_TIP, NOMINAL_RIGHT_TIP
 
 MASTER_RATE_HZ = 200.0
@@ -399,6 +399,8 @@ def make_realtime(pids: list[int], priority: int | None) -> dict[str, Any]:
     (threads None where refused)."""
     if priority is None:
         return {"priority": None}
+    from runtime.control.loop import set_process_realtime  # not in older checkouts
+
     return {"priority": priority, "applied": {p: set_process_realtime(priority, p) for p in pids}}
 
 
@@ -408,10 +410,12 @@ class Hog:
     def __enter__(self) -> Hog:
         code = "while True: pass"
         self.proc = subprocess.Popen([sys.executable, "-c", code])
+        if hasattr(os, "sched_setscheduler"):  # not the benchmark's SCHED_FIFO (inherited)
+            os.sched_setscheduler(self.proc.pid, os.SCHED_OTHER, os.sched_param(0))
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         self.cpu = cpus[-1] if cpus else None
         if self.cpu is not None:
-            set_cpu_affinity([self.cpu], self.proc.pid)
+            os.sched_setaffinity(self.proc.pid, {self.cpu})
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -7,6 +7,14 @@
 Knows the loop benchmark (lateness p50/p99 per configuration, alone and beside a second
 1 kHz loop, against the 50 us aim) and the teleoperation benchmark (latency per stage against
 the 2 ms aim); writes ``<json stem>.png`` for each.
+
+``--compare BEFORE.json AFTER.json [...] --out FIG.png`` draws the latency distributions of
+several teleoperation runs over each other (one panel per stage: the share of samples at or
+below each latency, from ``samples_us``; a report without samples, from an older benchmark,
+is drawn from its percentiles), with the 2 ms aim, and each run's speed probe in the legend::
+
+    .venv/bin/python tools/plot_bench.py --compare out/before.json out/after.json \
+        --labels main,branch --out out/teleop_before_after.png
 """
 
 from __future__ import annotations
@@ -89,12 +97,66 @@ def plot_teleop(report: dict[str, Any], path: Path) -> Path:
     return path
 
 
+def distribution(report: dict[str, Any], stage: str) -> tuple[list[float], list[float]]:
+    """(latency ms, share of samples at or below) of one stage: every sample when the report
+    has ``samples_us``, else its p50/p90/p99/max."""
+    samples = (report.get("samples_us") or {}).get(stage)
+    if samples:
+        ordered = sorted(samples)
+        n = len(ordered)
+        return [v / 1e3 for v in ordered], [(i + 1) / n for i in range(n)]
+    row = report["latency_us"][stage]
+    points = [(q, row.get(k)) for q, k in ((0.5, "p50_us"), (0.9, "p90_us"), (0.99, "p99_us"),
+                                           (1.0, "max_us"))]  # fmt: skip
+    kept = [(v / 1e3, q) for q, v in points if v is not None]
+    return [v for v, _ in kept], [q for _, q in kept]
+
+
+def plot_compare(reports: list[dict[str, Any]], labels: list[str], path: Path) -> Path:
+    """Latency distributions of several teleoperation runs, one panel per stage."""
+    plt = _pyplot()
+    stages = list(reports[0]["latency_us"])
+    fig, axes = plt.subplots(1, len(stages), figsize=(5 * len(stages), 4.2), squeeze=False)
+    for ax, stage in zip(axes[0], stages, strict=True):
+        for report, label in zip(reports, labels, strict=True):
+            xs, ys = distribution(report, stage)
+            row = report["latency_us"][stage]
+            probe = report.get("machine", {}).get("speed_probe", {})
+            text = (
+                f"{label}: p50 {row['p50_us'] / 1e3:.2f}, p99 {row['p99_us'] / 1e3:.2f} ms"
+                f" (n {row['n']}; probe {probe.get('python_loop_ns', float('nan')):.0f} ns)"
+            )
+            ax.step(xs, ys, where="post", label=text)
+        ax.axvline(TELEOP_AIM_US / 1e3, color="red", lw=1, ls="--", label="aim p99 2 ms")
+        ax.axhline(0.99, color="gray", lw=0.6, ls=":")
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(plt.matplotlib.ticker.FormatStrFormatter("%g"))
+        ax.xaxis.set_minor_formatter(plt.matplotlib.ticker.NullFormatter())
+        ax.set_xlabel("latency (ms)")
+        ax.set_ylabel("share of samples at or below")
+        ax.set_title(stage.replace("_", " "))
+        ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle("teleoperation latency, before and after (probe: python loop ns/iteration)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line: JSON files in, PNG files out."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("reports", nargs="+", type=Path, help="benchmark JSON files")
-    parser.add_argument("--out", type=Path, default=Path("."), help="folder of the PNGs")
+    parser.add_argument("reports", nargs="*", type=Path, help="benchmark JSON files")
+    parser.add_argument("--out", type=Path, default=Path("."),
+                        help="folder of the PNGs (with --compare: the PNG file)")  # fmt: skip
+    parser.add_argument("--compare", nargs="+", type=Path, default=None, metavar="JSON",
+                        help="teleop reports to draw as distributions in one figure")  # fmt: skip
+    parser.add_argument("--labels", default="", help="comma-separated labels for --compare")
     args = parser.parse_args(argv)
+    if args.compare:
+        return compare_main(args)
+    if not args.reports:
+        parser.error("give benchmark JSON files, or --compare")
     args.out.mkdir(parents=True, exist_ok=True)
     status = 0
     for path in args.reports:
@@ -108,6 +170,28 @@ def main(argv: list[str] | None = None) -> int:
         plot = plot_loop if kind == "loop" else plot_teleop
         print(f"wrote {plot(report, args.out / f'{path.stem}.png')}")
     return status
+
+
+def compare_main(args: argparse.Namespace) -> int:
+    """``--compare``: load the teleop reports, draw them into ``--out``."""
+    labels = [x for x in args.labels.split(",") if x] or [p.stem for p in args.compare]
+    if len(labels) != len(args.compare):
+        print(f"plot_bench: {len(labels)} labels for {len(args.compare)} reports", file=sys.stderr)
+        return 2
+    reports = []
+    for path in args.compare:
+        try:
+            report = json.loads(path.read_text())
+            if kind_of(report) != "teleop":
+                raise ValueError("not a teleop benchmark report")
+        except (OSError, ValueError) as exc:
+            print(f"plot_bench: {path}: {exc}", file=sys.stderr)
+            return 2
+        reports.append(report)
+    out = args.out if args.out.suffix == ".png" else args.out / "teleop_compare.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    print(f"wrote {plot_compare(reports, labels, out)}")
+    return 0
 
 
 if __name__ == "__main__":

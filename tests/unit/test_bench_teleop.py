@@ -20,7 +20,8 @@ STAGES = ("pose_to_setpoint", "setpoint_to_applied", "pose_to_applied")
 LATENCY_KEYS = {"n", "p50_us", "p90_us", "p99_us", "max_us", "mean_us"}
 NODE_KEYS = {
     "rate_hz", "ticks", "overruns", "late_ticks", "lateness_p50_us", "lateness_p99_us",
-    "lateness_max_us", "loop_work_us_per_tick", "process_cpu",
+    "lateness_max_us", "loop_work_us_per_tick", "process_cpu", "tick_p50_us", "tick_p99_us",
+    "tick_max_us", "triggered", "publish_overwritten", "overrun_fraction",
 }  # fmt: skip
 
 
@@ -53,6 +54,12 @@ def test_bench_runs_and_writes_json(tmp_path: Path) -> None:
         assert row["stats"] is True and set(row) >= NODE_KEYS, node
         assert row["rate_hz"] == 1000.0 and row["ticks"] > 0
         assert row["process_cpu"] is not None and 0 < row["process_cpu"] < 4
+        assert 0 < row["tick_p50_us"] <= row["tick_p99_us"] <= row["tick_max_us"], node
+    # The slave steps on the interpolator's setpoints (its clock only as the fallback).
+    assert report["nodes"]["slave"]["triggered"] > 0
+    assert report["nodes"]["interp"]["triggered"] == 0
+    for stage in STAGES:
+        assert len(report["samples_us"][stage]) == report["latency_us"][stage]["n"]
     assert report["bench_process_cpu"] is not None
     assert len(report["machine"]["loadavg_start"]) == 3
 
@@ -64,6 +71,19 @@ def test_bench_rejects_bad_arguments() -> None:
     assert proc.returncode == 2 and "--cycle-ms must be in [50, 10000]" in proc.stderr
     proc = run_bench("--seconds", "0.1", "--cycle-ms", "200")
     assert proc.returncode == 2 and "shorter than one cycle" in proc.stderr
+    proc = run_bench("--param", "master.x=1")
+    assert proc.returncode == 2 and "expected NODE.KEY=VALUE" in proc.stderr
+    proc = run_bench("--rt-priority", "100")
+    assert proc.returncode == 2 and "--rt-priority must be in 1..99" in proc.stderr
+
+
+def test_node_parameters_parse_as_json(bench: ModuleType) -> None:
+    params = bench.parse_params(["slave.step_on_setpoint=false", "interp.phase_lead_us=200",
+                                 "slave.collision_method=pybullet"])  # fmt: skip
+    assert params == {
+        "slave": {"step_on_setpoint": False, "collision_method": "pybullet"},
+        "interp": {"phase_lead_us": 200},
+    }
 
 
 @pytest.fixture(scope="module")

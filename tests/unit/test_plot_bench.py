@@ -40,3 +40,28 @@ def test_teleop_report_becomes_a_png_and_other_json_is_refused(tmp_path: Path) -
     assert plot.returncode == 2
     assert "other.json: not a loop or teleop benchmark report" in plot.stderr
     assert (tmp_path / "teleop.png").read_bytes()[:8] == PNG
+
+
+def test_before_and_after_runs_become_one_distribution_figure(tmp_path: Path) -> None:
+    def report(samples: list[float], with_samples: bool) -> dict:
+        ordered = sorted(samples)
+        row = {"n": len(ordered), "p50_us": ordered[len(ordered) // 2],
+               "p90_us": ordered[int(0.9 * len(ordered))], "p99_us": ordered[-1],
+               "max_us": ordered[-1]}  # fmt: skip
+        data = {"benchmark": "teleop", "latency_us": {"pose_to_applied": row},
+                "machine": {"speed_probe": {"python_loop_ns": 40.0}}}  # fmt: skip
+        if with_samples:
+            data["samples_us"] = {"pose_to_applied": samples}
+        return data
+
+    before, after = tmp_path / "before.json", tmp_path / "after.json"
+    before.write_text(json.dumps(report([2500.0, 3000.0, 4400.0, 2600.0], False)))
+    after.write_text(json.dumps(report([900.0, 1200.0, 1500.0, 1100.0, 1000.0], True)))
+    out = tmp_path / "fig" / "cmp.png"
+    plot = _run(str(TOOLS / "plot_bench.py"), "--compare", str(before), str(after),
+                "--labels", "main,branch", "--out", str(out))  # fmt: skip
+    assert plot.returncode == 0, plot.stderr
+    assert out.read_bytes()[:8] == PNG
+    bad = _run(str(TOOLS / "plot_bench.py"), "--compare", str(before), "--labels", "a,b",
+               "--out", str(out))  # fmt: skip
+    assert bad.returncode == 2 and "2 labels for 1 reports" in bad.stderr
