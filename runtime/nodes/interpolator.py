@@ -88,12 +88,14 @@ from runtime.bus.messages import (
     EmergencyStop,
     FaultEvent,
     MasterPose,
+    MessageError,
     SessionEvent,
     Setpoint,
     SlaveState,
     TrajectoryMsg,
+    decode,
 )
-from runtime.bus.node import Inbox, Node
+from runtime.bus.node import Inbox, Node, RawInbox
 from runtime.control.interpolation import (
     ARM_STATES,
     Interpolator,
@@ -264,10 +266,12 @@ class InterpolatorNode(Node):
         self._busy = False
         self._motion: tuple[float, str] | None = None  # start time, description
         self._next_log: dict[str, float] = {}
-        self.measured: dict[str, Inbox[SlaveState]] = {}
+        # Undecoded: the slave publishes 1 kHz per arm and only the start of a motion reads it;
+        # decoding every state in the callback took CPU and the GIL from the loop and the poses.
+        self.measured: dict[str, RawInbox] = {}
         if p.start_from_measured:
             self.measured = {
-                arm: self.subscribe(k.slave_measured_cp(arm), SlaveState) for arm in p.arms
+                arm: self.subscribe_raw(k.slave_measured_cp(arm), mode="latest") for arm in p.arms
             }
         self.mappers = {arm: StampMapper() for arm in p.arms}
         self._error_now = dict.fromkeys(p.arms, 0.0)
@@ -473,9 +477,15 @@ class InterpolatorNode(Node):
         inbox = self.measured.get(arm)
         if interp.state != "idle" or inbox is None:
             return
-        measured, age = inbox.latest, inbox.age_s()
-        if measured is not None and age is not None and age <= MEASURED_MAX_AGE_S:
-            interp.set_start_position(measured.position)
+        raw, age = inbox.latest, inbox.age_s()
+        if raw is None or age is None or age > MEASURED_MAX_AGE_S:
+            return
+        try:
+            measured = decode(raw.payload, SlaveState)
+        except MessageError as exc:  # counted like a rejected sample; start from the target
+            self.rejects.record(raw.key, exc)
+            return
+        interp.set_start_position(measured.position)
 
     # ------------------------------------------------------------------------------ stats
 
