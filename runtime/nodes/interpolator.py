@@ -40,8 +40,20 @@ a live stream. When the loop skipped ticks (a stall), Ruckig is advanced through
 (``steps`` of :meth:`~runtime.control.interpolation.ArmInterpolator.tick`, at most
 ``max_catch_up_ticks``, counted in ``catch_up_steps``), so the setpoints stay on the wall
 clock instead of lagging behind the input by the stall. Input that stops for
-``stale_after_s`` brings the arm to rest within the limits; it resumes from its current state
-when input returns.
+``stale_after_s`` (0.25 s) brings the arm to rest within the limits (a ``stale_input`` fault; a
+late input is predicted at its velocity for at most ``extrapolate_s``, 0.05 s, then the arm
+brakes to that point, so a stall moves it by at most ``v * (extrapolate_s + horizon_s)``; the
+defaults' trade-off is in :mod:`sim.slave`); it resumes from its current state when input
+returns.
+
+Phase lock (teleop, ``phase_lead_us`` > 0, default 150 us): a master publishes its poses on a
+fixed grid of its own (200 Hz), so each pose used to wait 0-1 ms (0.5 ms on average) for the
+interpolator's next tick. The node measures that wait for every fresh pose and shifts its
+grid (:class:`~runtime.control.loop.PhaseLock`: a third of the error per pose, at most
+``phase_max_shift_us`` = 50 us per pose, i.e. one tick 5 % shorter or longer) until poses arrive
+``phase_lead_us`` before the tick that uses them; the lead absorbs the delivery jitter. The
+rate stays ``rate_hz``; Ruckig still advances one period per tick. Counted in
+``phase_shift_us`` (the total shift) and the gauge ``pose_wait_us`` (the last pose's wait).
 
 Emergency stop: an :class:`~runtime.bus.messages.EmergencyStop` on ``{prefix}/safety/estop``
 brakes every arm at once from its current state (Ruckig's velocity interface with the
@@ -76,12 +88,14 @@ from runtime.bus.messages import (
     EmergencyStop,
     FaultEvent,
     MasterPose,
+    MessageError,
     SessionEvent,
     Setpoint,
     SlaveState,
     TrajectoryMsg,
+    decode,
 )
-from runtime.bus.node import Inbox, Node
+from runtime.bus.node import Inbox, Node, RawInbox
 from runtime.control.interpolation import (
     ARM_STATES,
     Interpolator,
@@ -90,7 +104,7 @@ from runtime.control.interpolation import (
     StampMapper,
     Workspace,
 )
-from runtime.control.loop import LoopParams
+from runtime.control.loop import LoopParams, PhaseLock
 
 MEASURED_MAX_AGE_S = 1.0
 """A measured slave tip older than this is not used as the start of the first setpoint."""
@@ -129,7 +143,17 @@ class InterpolatorParams(LoopParams, frozen=True):
         bool, Meta(description="refuse targets outside the workspace box")
     ] = True
     stale_after_s: Annotated[
-        float, Meta(ge=0.001, le=10.0, description="input older than this stops the arm (s)")
+        float,
+        Meta(ge=0.001, le=10.0, description="input older than this stops the arm (s, a fault)"),
+    ] = 0.25
+    extrapolate_s: Annotated[
+        float,
+        Meta(
+            ge=0.0,
+            le=10.0,
+            description="predict a late input at most this far (s), then "
+            "brake to rest at that prediction",
+        ),
     ] = 0.05
     horizon_s: Annotated[
         float,
@@ -157,6 +181,17 @@ class InterpolatorParams(LoopParams, frozen=True):
     estop_jerk: Annotated[
         float, Meta(ge=1e-6, description="jerk limit of an emergency stop (m/s^3)")
     ] = 1000.0
+    phase_lead_us: Annotated[
+        float,
+        Meta(
+            ge=0.0,
+            le=900.0,
+            description="teleop: lock the ticks this long after the poses arrive (us); 0 = off",
+        ),
+    ] = 150.0
+    phase_max_shift_us: Annotated[
+        float, Meta(ge=0.0, le=200.0, description="largest grid shift per pose (us)")
+    ] = 50.0
     max_catch_up_ticks: Annotated[
         int,
         Meta(
@@ -203,6 +238,7 @@ class InterpolatorNode(Node):
             rate_hz=p.rate_hz,
             workspace=p.workspace() if p.check_workspace else None,
             stale_after_s=p.stale_after_s,
+            extrapolate_s=min(p.extrapolate_s, p.stale_after_s),
             horizon_s=p.horizon_s,
             velocity_filter_s=p.velocity_filter_s,
             feedforward=p.feedforward,
@@ -230,15 +266,20 @@ class InterpolatorNode(Node):
         self._busy = False
         self._motion: tuple[float, str] | None = None  # start time, description
         self._next_log: dict[str, float] = {}
-        self.measured: dict[str, Inbox[SlaveState]] = {}
+        # Undecoded: the slave publishes 1 kHz per arm and only the start of a motion reads it;
+        # decoding every state in the callback took CPU and the GIL from the loop and the poses.
+        self.measured: dict[str, RawInbox] = {}
         if p.start_from_measured:
             self.measured = {
-                arm: self.subscribe(k.slave_measured_cp(arm), SlaveState) for arm in p.arms
+                arm: self.subscribe_raw(k.slave_measured_cp(arm), mode="latest") for arm in p.arms
             }
         self.mappers = {arm: StampMapper() for arm in p.arms}
         self._error_now = dict.fromkeys(p.arms, 0.0)
         self._error_max = dict.fromkeys(p.arms, 0.0)
         self._reset_error_max = False
+        self._fresh_rx_ns: int | None = None  # arrival of the newest pose read this tick
+        self._pose_wait_us = 0.0
+        self._phase_shift_ns = 0
         self.log.info(
             "interpolator %s at %.0f Hz for %s: v %.3g m/s, a %.3g m/s^2, j %.3g m/s^3, "
             "horizon %.0f ms, stale after %.0f ms, workspace %s",
@@ -251,13 +292,28 @@ class InterpolatorNode(Node):
         """Tick until stopped: read inputs, update Ruckig, publish setpoints and faults."""
         p = self.params
         loop = p.make_loop(self.name)
+        lock = None
+        if p.mode == "teleop" and p.phase_lead_us > 0:
+            lock = PhaseLock(
+                loop.period_ns,
+                int(p.phase_lead_us * 1e3),
+                max_shift_ns=int(p.phase_max_shift_us * 1e3),
+            )
         last_index = None
         for tick in self.loop_ticks(loop):
             steps = 1 if last_index is None else tick.index - last_index
             last_index = tick.index
             if steps > 1:
                 self.count("catch_up_steps", steps - 1)
+            self._fresh_rx_ns = None
             self.step(time.monotonic_ns() / 1e9, min(max(steps, 1), p.max_catch_up_ticks))
+            if lock is not None and self._fresh_rx_ns is not None:
+                wait_ns = tick.now_ns - self._fresh_rx_ns
+                self._pose_wait_us = wait_ns / 1e3
+                if 0 <= wait_ns < loop.period_ns:  # a pose of this period, not a stale one
+                    shift = lock.update(wait_ns)
+                    loop.shift_phase(shift)
+                    self._phase_shift_ns += shift
 
     def step(self, now_s: float, steps: int = 1) -> dict[str, SetpointState | None]:
         """One tick at ``now_s`` (monotonic clock, s), ``steps`` periods after the previous one.
@@ -377,6 +433,8 @@ class InterpolatorNode(Node):
             if msg is None:
                 continue
             rx_ns = inbox.last_rx_ns
+            if rx_ns is not None and (self._fresh_rx_ns is None or rx_ns > self._fresh_rx_ns):
+                self._fresh_rx_ns = rx_ns
             if msg.clutch:
                 self.count("clutch")
                 self.core.mark_stale(arm)
@@ -419,9 +477,15 @@ class InterpolatorNode(Node):
         inbox = self.measured.get(arm)
         if interp.state != "idle" or inbox is None:
             return
-        measured, age = inbox.latest, inbox.age_s()
-        if measured is not None and age is not None and age <= MEASURED_MAX_AGE_S:
-            interp.set_start_position(measured.position)
+        raw, age = inbox.latest, inbox.age_s()
+        if raw is None or age is None or age > MEASURED_MAX_AGE_S:
+            return
+        try:
+            measured = decode(raw.payload, SlaveState)
+        except MessageError as exc:  # counted like a rejected sample; start from the target
+            self.rejects.record(raw.key, exc)
+            return
+        interp.set_start_position(measured.position)
 
     # ------------------------------------------------------------------------------ stats
 
@@ -442,6 +506,7 @@ class InterpolatorNode(Node):
             out[f"tracking_error_m.{arm}"] = self._error_now[arm]
             out[f"tracking_error_max_m.{arm}"] = self._error_max[arm]
             out[f"state.{arm}"] = float(ARM_STATES.index(self.core[arm].state))
+        out["pose_wait_us"] = float(self._pose_wait_us)
         self._reset_error_max = True
         return out
 
@@ -452,6 +517,7 @@ class InterpolatorNode(Node):
             return out
         for code, n in dict(self.core.fault_counts).items():
             out[f"faults.{code}"] = n
+        out["phase_shift_us"] = int(self._phase_shift_ns / 1e3)
         for interp in self.core.arms.values():
             for name, n in dict(interp.results).items():
                 out[f"ruckig.{name}"] = out.get(f"ruckig.{name}", 0) + n
