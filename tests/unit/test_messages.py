@@ -424,7 +424,7 @@ def test_stats_from_loop_snapshot() -> None:
     stats = Stats.from_loop("interp", loop.stats(), counters={"rx": 2}, seq=4)
     snap = loop.stats()
     assert (stats.rate_hz, stats.ticks, stats.overruns) == (500.0, snap.ticks, snap.overruns)
-    assert stats.counters == {"rx": 2} and "cpu_fraction" in stats.gauges
+    assert stats.counters == {"rx": 2, "loop.triggered": 0} and "cpu_fraction" in stats.gauges
     assert decode(encode(stats), Stats) == stats
     empty = Stats.from_loop("rec", None)
     assert (empty.rate_hz, empty.ticks) == (0.0, 0)
