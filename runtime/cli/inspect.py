@@ -98,6 +98,16 @@ def format_session(s: dict[str, Any], full: bool = False) -> str:
         lines.append(f"  truncated  at byte {s['truncated_at']}")
     if s.get("corrupt_chunks"):
         lines.append(f"  corrupt    {s['corrupt_chunks']} chunk(s) skipped (bad CRC)")
+    end = s["end_metadata"]
+    for reason in end.get("missing") or []:
+        lines.append(f"  MISSING    {reason}")
+    lost = end.get("lost") or {}
+    if lost:
+        listed = ", ".join(f"{k} {n}" for k, n in lost.items())
+        lines.append(f"  lost       {sum(lost.values())} message(s) by seq: {listed}")
+    if end.get("stall_count"):
+        longest = max((x.get("duration_s", 0) for x in end.get("stalls") or []), default=0)
+        lines.append(f"  stalls     {end['stall_count']} of the recorder (longest {longest} s)")
     what = [f"task {meta.get('task') or '-'}"]
     if meta.get("demo_index") is not None:
         what.append(f"demo {meta['demo_index']}")

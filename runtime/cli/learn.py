@@ -35,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--arms", nargs="+", choices=ARMS, default=None, help="learned arms")
     parser.add_argument("--task", default=None, help="only sessions of this task")
+    parser.add_argument(
+        "--allow-incomplete",
+        action="store_true",
+        help="also learn from demonstrations marked incomplete (messages lost; a warning each)",
+    )
 
 
 class LearnConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -109,7 +114,9 @@ def run(args: argparse.Namespace) -> int:
         params = {**conf.params, **dict(map(parse_param, args.param))}
         arms = args.arms or conf.arms or None
         task = args.task or conf.task
-        demos = load_recorded_demonstrations(args.sessions, arms, task)
+        demos = load_recorded_demonstrations(
+            args.sessions, arms, task, allow_incomplete=args.allow_incomplete
+        )
         planner = get_planner(args.planner, **params).fit(demos)
     except (RecordingError, PlanningError, ValueError) as exc:
         print(f"lfd learn: {exc}", file=sys.stderr)

@@ -35,6 +35,21 @@ Files
 - ``out_dir`` defaults to ``<output folder of the system>/sessions``; a relative ``out_dir``
   is taken under the system's output folder.
 
+Losses
+------
+Nothing lost goes unsaid. Every received sample's ``seq`` is followed per key
+(:class:`runtime.recording.losses.SeqTracker`); a jump is a gap (messages dropped on the way,
+e.g. by a ``drop`` publisher while the recorder was stalled). The recorder also times its
+own loop: an iteration longer than 0.1 s is a stall. Both go into the open file's
+``lfd.session_end`` metadata (``lost`` per key, ``gaps``, ``gap_count``, ``stalls``,
+``stall_count``, ``missing``: one line per reason, shown by ``lfd inspect``). A demonstration
+that would end ``completed`` ends ``incomplete`` instead when a stream of ``complete_keys``
+(default: the slave's ``measured_cp`` and the session events, what ``lfd learn`` uses) has a
+gap or the recorder stalled longer than ``stall_s`` (0.5 s) while it was open; ``lfd learn``
+skips it with a warning (``--allow-incomplete`` to use it) and ``lfd record`` records that
+demonstration again. The publishers keep their congestion policy: the control streams still
+drop rather than wait for a slow recorder.
+
 A session event that does not decode is counted (``rejected.*`` in Stats, as every node
 does), logged with rate limiting, still recorded as raw bytes (when the event key is one of
 the recorded keys), and otherwise ignored.
@@ -46,7 +61,9 @@ Counters (in Stats, besides the base ones)
 demonstration, ``recorder.dropped`` lost to a write error (the node then fails),
 ``recorder.ignored`` samples of other keys (``{prefix}/**`` subscription only),
 ``recorder.files`` files closed, ``recorder.open`` 1 while a file is open,
-``recorder.backlog`` samples waiting in the queue. Always ``received = written + skipped +
+``recorder.backlog`` samples waiting in the queue, ``recorder.lost`` messages missing by
+``seq`` (all keys, in or out of a file), ``recorder.gaps`` gaps, ``recorder.stalls`` stalls
+noted, ``recorder.incomplete`` files closed ``incomplete``. Always ``received = written + skipped +
 dropped``.
 
 Shutdown
@@ -59,6 +76,7 @@ exit code 0.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -69,9 +87,13 @@ from msgspec import Meta
 from runtime.bus.messages import MessageError, SessionEvent, decode
 from runtime.bus.node import Node, RawInbox, RawSample, params_as_dict
 from runtime.recording import RecordingError, SessionWriter, make_session_metadata
-from runtime.recording.format import COMPRESSIONS
+from runtime.recording.demonstrations import LEARNED_KEYS
+from runtime.recording.format import COMPRESSIONS, peek_header
+from runtime.recording.losses import Losses, SeqTracker
 
 _PATTERN_FIELDS = {"index": 0, "task": "task"}
+STALL_NOTED_NS = 100_000_000
+"""A loop iteration longer than this (0.1 s) is noted as a stall in the open file."""
 
 
 class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -109,18 +131,21 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     chunk_size: Annotated[
         int, Meta(ge=1024, description="close a chunk beyond this many bytes")
     ] = 4 * 2**20
+    complete_keys: Annotated[
+        list[str],
+        Meta(description="keys (relative) whose sequence gaps make a demonstration incomplete"),
+    ] = msgspec.field(default_factory=lambda: list(LEARNED_KEYS))
+    stall_s: Annotated[
+        float,
+        Meta(ge=0.01, le=60.0, description="a stall of the recorder longer than this makes "
+             "the open demonstration incomplete (s)"),
+    ] = 0.5  # fmt: skip
 
     def __post_init__(self) -> None:
         if not self.keys:
             raise ValueError("keys: expected at least one key expression")
-        for i, key in enumerate(self.keys):
-            rel = key.strip("/")
-            if not rel:
-                raise ValueError(f"keys[{i}]: empty key expression")
-            try:
-                zenoh.KeyExpr(f"p/{rel}")
-            except zenoh.ZError:
-                raise ValueError(f"keys[{i}]: {key!r} is not a valid key expression") from None
+        _check_key_exprs("keys", self.keys)
+        _check_key_exprs("complete_keys", self.complete_keys)
         for name in ("file_pattern", "execution_pattern", "session_file"):
             value = getattr(self, name)
             try:
@@ -131,6 +156,17 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 ) from None
             if not formatted or "/" in formatted or formatted in (".", ".."):
                 raise ValueError(f"{name}: expected a plain file name, got {value!r}")
+
+
+def _check_key_exprs(name: str, exprs: list[str]) -> None:
+    for i, key in enumerate(exprs):
+        rel = key.strip("/")
+        if not rel:
+            raise ValueError(f"{name}[{i}]: empty key expression")
+        try:
+            zenoh.KeyExpr(f"p/{rel}")
+        except zenoh.ZError:
+            raise ValueError(f"{name}[{i}]: {key!r} is not a valid key expression") from None
 
 
 def _outcome(event: SessionEvent) -> str:
@@ -171,9 +207,14 @@ class RecorderNode(Node):
             self._wanted_exprs = wanted
             self.inbox = self.subscribe_raw(self.keys.all(), "fifo")
         self.writer: SessionWriter | None = None
+        self.tracker = SeqTracker()
+        self.losses: Losses | None = None
+        self._stall: tuple[int, int, float, int] | None = None  # begin, end, s, iterations
+        self.complete_exprs = [self.key(k) for k in p.complete_keys]
         self.demos_started = 0
         self.files: list[Path] = []
         self._n = {"received": 0, "written": 0, "skipped": 0, "dropped": 0, "ignored": 0}
+        self._n.update(lost=0, gaps=0, stalls=0, incomplete=0)
         self.log.info(
             "recording %s (subscribed to %s) into %s (%s)",
             ", ".join(self.exprs),
@@ -197,10 +238,16 @@ class RecorderNode(Node):
         if not p.split_on_events:
             self._open(p.session_file.format(**_PATTERN_FIELDS), mode="session")
         wake_s = min(0.02, p.flush_interval_s / 2)
+        last_ns = time.monotonic_ns()
         while not self.stopping.is_set():
             batch = self._collect(wake_s)
+            now_ns = time.monotonic_ns()  # a stall is noted before its batch is handled
+            if now_ns - last_ns > STALL_NOTED_NS:
+                self._on_stall(now_ns, (now_ns - last_ns) / 1e9)
+            last_ns = now_ns
             if batch:
                 self._handle(batch)
+            self._expire_stall()
             if self.writer is not None:
                 self.writer.maybe_flush()
         self._handle(self._collect(0.0))
@@ -219,6 +266,50 @@ class RecorderNode(Node):
             return rest
         rest.insert(0, first)
         return rest
+
+    def _on_stall(self, now_ns: int, duration_s: float) -> None:
+        """Note a stall of the loop (SIGSTOP, a machine that starved it, a slow disk).
+
+        The stall belongs to the file that the first sample received after its start goes
+        to (what was queued before it was not delayed by it), looked for during the next
+        two iterations (the backlog that the stall held back)."""
+        self._n["stalls"] += 1
+        begin_ns = now_ns - int(duration_s * 1e9)
+        if self._stall is not None:  # two close together: one, from the first's start
+            begin_ns = min(begin_ns, self._stall[0])
+            duration_s = max(duration_s, self._stall[2])
+        self._stall = (begin_ns, now_ns, duration_s, 2)
+        if duration_s > self.params.stall_s:
+            self.log.warning("recorder stalled %.2f s", duration_s)
+
+    def _stall_hit(self, sample: RawSample) -> None:
+        """Give the pending stall to the open file if ``sample`` arrived after it began."""
+        stall = self._stall
+        if stall is None or sample.rx_ns <= stall[0] or self.losses is None:
+            return
+        self._stall = None
+        self.losses.add_stall(stall[1], stall[2])
+        if stall[2] > self.params.stall_s and self.writer is not None:
+            self.log.warning(
+                "%s: %.2f s stall of the recorder: it will be marked incomplete",
+                self.writer.path.name,
+                stall[2],
+            )
+
+    def _expire_stall(self) -> None:
+        stall = self._stall
+        if stall is not None:
+            self._stall = None if stall[3] <= 1 else (*stall[:3], stall[3] - 1)
+
+    def _track(self, sample: RawSample) -> None:
+        """Follow the sample's ``seq``; a gap goes into the open file's losses."""
+        gap = self.tracker.observe(sample.key, peek_header(sample.payload)[1], sample.rx_ns)
+        if gap is None:
+            return
+        self._n["lost"] += gap.lost
+        self._n["gaps"] += 1
+        if self.losses is not None:
+            self.losses.add_gap(gap)
 
     def _is_wanted(self, key: str) -> bool:
         """Whether ``key`` is under one of ``keys`` (only with the ``{prefix}/**`` subscription)."""
@@ -244,16 +335,23 @@ class RecorderNode(Node):
             for sample in batch:
                 done += 1
                 key = sample.key
+                if self._stall is not None:
+                    self._stall_hit(sample)  # an end event: to the file it closes
                 if key == event_key:
                     received += self.record_events
                     written += self._on_event(sample)
+                    self._track(sample)
+                    if self._stall is not None:
+                        self._stall_hit(sample)  # a start event: to the file it opens
                 elif filtered and not self._is_wanted(key):
                     n["ignored"] += 1
                 elif self.writer is None:
                     received += 1
                     n["skipped"] += 1
+                    self._track(sample)
                 else:
                     received += 1
+                    self._track(sample)
                     self.writer.write(key, sample.payload, sample.rx_ns)
                     written += 1
         except (OSError, RecordingError):
@@ -347,13 +445,24 @@ class RecorderNode(Node):
             fsync_interval_s=p.fsync_interval_s,
             keys=self.keys,
         )
+        self.losses = Losses(self.complete_exprs, p.stall_s)
         self.log.info("recording into %s", path)
 
     def _close(self, outcome: str, detail: str = "") -> None:
         writer, self.writer = self.writer, None
+        losses, self.losses = self.losses, None
         if writer is None:
             return
-        writer.close({"outcome": outcome, "detail": detail})
+        end: dict[str, Any] = {"outcome": outcome, "detail": detail}
+        if losses is not None:
+            end.update(losses.metadata())
+            if outcome == "completed" and not losses.complete:
+                end["outcome"] = outcome = "incomplete"
+                self._n["incomplete"] += 1
+                self.log.warning(
+                    "%s is incomplete: %s", writer.path.name, "; ".join(losses.reasons())
+                )
+        writer.close(end)
         self.files.append(writer.path)
         self.log.info(
             "closed %s: %d messages on %d keys (%s)",

@@ -25,6 +25,9 @@ import numpy as np
 from runtime.planning import Demonstration, PlanningError
 
 ARMS = ("right", "left")
+LEARNED_KEYS = ("slave/*/measured_cp", "session/event")
+"""The streams (relative to the prefix) a demonstration is built from: a sequence gap in one
+of them makes the recorder mark the demonstration ``incomplete``."""
 _log = logging.getLogger(__name__)
 
 
@@ -114,14 +117,28 @@ def demonstration_from_session(session: Any, arms: Sequence[str] | None = None) 
     )
 
 
+def _missing(session: Any) -> str:
+    """What an incomplete recording misses, in words."""
+    missing = session.end_metadata.get("missing")
+    if isinstance(missing, list) and missing:
+        return "; ".join(map(str, missing))
+    return "recovered after a crash, no end record" if session.recovered else "no detail"
+
+
 def load_recorded_demonstrations(
-    folder: str | Path, arms: Sequence[str] | None = None, task: str | None = None
+    folder: str | Path,
+    arms: Sequence[str] | None = None,
+    task: str | None = None,
+    *,
+    allow_incomplete: bool = False,
 ) -> list[Demonstration]:
     """Every completed demonstration recorded in ``folder`` (sorted by file name).
 
     Sessions whose outcome is not ``completed`` (aborted, interrupted, recovered after a
     crash without an end record) are left out with a logged warning, as are sessions of
-    another task when ``task`` is given.
+    another task when ``task`` is given. An ``incomplete`` one (the recorder saw messages
+    lost on a learned stream, or stalled: its ``lfd.session_end`` says what is ``missing``)
+    is left out with a warning naming what it misses, unless ``allow_incomplete``.
 
     Raises
     ------
@@ -135,8 +152,18 @@ def load_recorded_demonstrations(
         meta = session.metadata
         if meta.get("mode", "demo") != "demo":
             continue
-        if session.outcome != "completed":
-            _log.warning("skipping %s (outcome %r, not completed)", session.path, session.outcome)
+        outcome = session.outcome
+        if outcome == "incomplete" and allow_incomplete:
+            _log.warning("using incomplete %s: %s", session.path, _missing(session))
+        elif outcome == "incomplete":
+            _log.warning(
+                "skipping incomplete %s (%s; --allow-incomplete to use it)",
+                session.path,
+                _missing(session),
+            )
+            continue
+        elif outcome != "completed":
+            _log.warning("skipping %s (outcome %r, not completed)", session.path, outcome)
             continue
         if task is not None and meta.get("task") != task:
             continue

@@ -24,7 +24,7 @@ END_METADATA = "lfd.session_end"
 FORMAT = "lfd.session/1"
 MESSAGE_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
-OUTCOMES = ("completed", "aborted", "interrupted", "stopped", "error")
+OUTCOMES = ("completed", "incomplete", "aborted", "interrupted", "stopped", "error")
 COMPRESSIONS = ("none", "lz4")
 
 _STAMP_MAX = 2**63

@@ -15,7 +15,7 @@ import zenoh
 from node_procs import Bus, NodeProcess, wait_until
 
 from runtime.bus.keys import Keys
-from runtime.bus.messages import MasterPose, SessionEvent, Setpoint, Stats, encode
+from runtime.bus.messages import MasterPose, SessionEvent, Setpoint, SlaveState, Stats, encode
 from runtime.recording import read_session
 
 pytestmark = pytest.mark.timeout(90)
@@ -210,3 +210,69 @@ def test_record_everything_mode_one_file_closed_cleanly_on_sigint(
     assert s.metadata["mode"] == "session"
     assert s.counts == {keys.master_measured_cp("left"): 300}
     assert [m.message.seq for m in s.decoded()] == list(range(300))
+
+
+def _state(arm: str, seq: int) -> bytes:
+    state = SlaveState(
+        arm=arm,
+        position=(0.0, 0.0, seq * 1e-5),
+        joint_positions=(0.0, 0.0, 0.1),
+        setpoint_position=(0.0, 0.0, 0.0),
+    )
+    return encode(state.stamped(seq))
+
+
+def test_lost_messages_and_a_stall_are_said_and_make_a_demonstration_incomplete(
+    tmp_path: Path, bus: Bus, start: Callable[..., NodeProcess]
+) -> None:
+    """Issue 12: a SIGSTOPped recorder (or messages lost on a learned stream) must no longer
+    yield a *completed* file; the end metadata says what is missing, a gap elsewhere is
+    listed without making the demonstration incomplete."""
+    keys = Keys(bus.prefix)
+    rec = start("rec", "recorder")
+    stats = bus.collect(keys.stats("rec"), Stats)
+    ev = _publisher(bus, keys.session_event())
+    state = _publisher(bus, keys.slave_measured_cp("right"))
+    pose = _publisher(bus, keys.master_measured_cp("right"))
+    seq = 0
+
+    def demo(index: int, skip_state: set[int], skip_pose: set[int], stop_s: float = 0.0) -> None:
+        nonlocal seq
+        ev.put(_event("demo_start", 2 * index, task="t", demo_index=index))
+        for i in range(40):
+            if i == 20 and stop_s:
+                time.sleep(0.2)  # the recorder has taken the first 20 from its queue
+                os.kill(rec.proc.pid, signal.SIGSTOP)
+                time.sleep(stop_s)
+                os.kill(rec.proc.pid, signal.SIGCONT)
+            if i not in skip_state:
+                state.put(_state("right", seq))
+            if i not in skip_pose:
+                pose.put(encode(MasterPose(arm="right", position=(0, 0, 0)).stamped(seq)))
+            seq += 1
+        ev.put(_event("demo_end", 2 * index + 1, task="t", demo_index=index))
+
+    demo(0, set(), set())
+    demo(1, set(), {5, 6, 7})  # master poses lost: said, but not a learned stream
+    demo(2, {10, 11}, set())  # two measured states lost
+    demo(3, set(), set(), stop_s=1.0)  # the recorder stopped for 1 s mid-demonstration
+    wait_until(lambda: _counter(stats, "recorder.files") == 4, 30, "four files closed")
+    rec.signal(signal.SIGTERM)
+    assert rec.wait(20) == 0, rec.log()
+
+    files = sorted((tmp_path / "sessions").glob("*.mcap"))
+    s0, s1, s2, s3 = (read_session(f) for f in files)
+    assert s0.outcome == "completed" and s0.end_metadata["missing"] == [], s0.end_metadata
+    assert s0.end_metadata["lost"] == {}
+    pose_key, state_key = keys.master_measured_cp("right"), keys.slave_measured_cp("right")
+    assert s1.outcome == "completed", s1.end_metadata
+    assert s1.end_metadata["lost"] == {pose_key: 3}
+    assert s1.end_metadata["gaps"][0]["after_seq"] == 40 + 4
+    assert s2.outcome == "incomplete", s2.end_metadata
+    assert s2.end_metadata["missing"] == [f"{state_key}: 2 message(s) lost in 1 gap(s)"]
+    assert s3.outcome == "incomplete", s3.end_metadata
+    (reason,) = s3.end_metadata["missing"]
+    assert reason.startswith("recorder stalled 1 time(s) longer than 0.5 s"), reason
+    assert s3.end_metadata["stalls"][0]["duration_s"] >= 0.9
+    assert stats[-1].counters["recorder.incomplete"] == 2
+    assert stats[-1].counters["recorder.lost"] == 5

@@ -26,6 +26,7 @@ def _write_demo(
     outcome: str = "completed",
     n: int = 50,
     since_i: int | None = None,
+    end: dict | None = None,
 ) -> Path:
     meta = make_session_metadata(
         node="recorder",
@@ -51,7 +52,7 @@ def _write_demo(
                 stamp_ns=stamp,
             )
             writer.write(f"lfd/slave/{arm}/measured_cp", encode(msg), stamp + 1000)
-    writer.close({"outcome": outcome})
+    writer.close({"outcome": outcome, **(end or {})})
     return path
 
 
@@ -137,3 +138,43 @@ def test_learn_config_errors_name_the_file_and_key(tmp_path: Path, text: str, me
     with pytest.raises(ValueError, match=message) as info:
         read_learn_config(path)
     assert str(path) in str(info.value)
+
+
+def test_incomplete_demonstrations_are_skipped_with_a_warning_unless_allowed(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 12: a demonstration the recorder marked incomplete is not learned from."""
+    import argparse
+
+    from runtime.cli import inspect as inspect_cli
+    from runtime.cli import learn as learn_cli
+
+    missing = ["lfd/slave/right/measured_cp: 750 message(s) lost in 1 gap(s)"]
+    _write_demo(tmp_path / "demo_000.mcap", ["right"], RIGHT0, LEFT0)
+    _write_demo(
+        tmp_path / "demo_001.mcap", ["right"], RIGHT0 + 0.01, LEFT0, "incomplete",
+        end={"missing": missing, "lost": {"lfd/slave/right/measured_cp": 750}},
+    )  # fmt: skip
+    with caplog.at_level("WARNING"):
+        demos = load_recorded_demonstrations(tmp_path)
+    assert [d.metadata["name"] for d in demos] == ["demo_000.mcap"]
+    assert "skipping incomplete" in caplog.text and missing[0] in caplog.text
+    assert "--allow-incomplete" in caplog.text
+    both = load_recorded_demonstrations(tmp_path, allow_incomplete=True)
+    assert [d.metadata["name"] for d in both] == ["demo_000.mcap", "demo_001.mcap"]
+
+    def cli(module, *argv: str) -> int:
+        parser = argparse.ArgumentParser()
+        module.add_arguments(parser)
+        return module.run(parser.parse_args(list(argv)))
+
+    model = tmp_path / "m.npz"
+    assert cli(learn_cli, str(tmp_path), "--planner", "mean", "--out", str(model)) == 0
+    assert "from 1 demonstration(s)" in capsys.readouterr().out
+    argv = (str(tmp_path), "--planner", "mean", "--out", str(model), "--allow-incomplete")
+    assert cli(learn_cli, *argv) == 0
+    assert "from 2 demonstration(s)" in capsys.readouterr().out
+    assert cli(inspect_cli, str(tmp_path / "demo_001.mcap")) == 0
+    out = capsys.readouterr().out
+    assert "outcome incomplete" in out and f"MISSING    {missing[0]}" in out
+    assert "lost       750 message(s) by seq" in out
