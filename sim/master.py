@@ -77,6 +77,11 @@ class MasterParams(LoopParams, frozen=True):
 
     task: Annotated[Literal[TASKS], Meta(description="task to demonstrate")] = "touch_and_return"
     n_demos: Annotated[int, Meta(ge=1, description="demonstrations in the session")] = 9
+    only: Annotated[
+        list[int] | None,
+        Meta(description="play only these demonstrations of the schedule (0-based; lfd record "
+             "records the incomplete ones again this way); default all"),
+    ] = None  # fmt: skip
     seed: Annotated[int, Meta(description="seed of the initial conditions and scripts")] = 0
     rate_hz: Annotated[float, Meta(ge=1.0, le=2000.0, description="pose publication rate (Hz)")] = (
         200.0
@@ -131,6 +136,12 @@ class MasterParams(LoopParams, frozen=True):
     def __post_init__(self) -> None:
         check_task(self.task)
         make_variability(self.variability)
+        if self.only is not None:
+            bad = [i for i in self.only if not 0 <= i < self.n_demos]
+            if not self.only or bad:
+                raise ValueError(
+                    f"only: expected demonstration indexes in [0, {self.n_demos}), got {self.only}"
+                )
 
 
 class MasterNode(Node):
@@ -143,7 +154,8 @@ class MasterNode(Node):
     def setup(self) -> None:
         """Build the session schedule; declare the pose/event/fault publishers and inboxes."""
         p, k = self.params, self.keys
-        self.plans = demo_schedule(p.task, p.n_demos, p.seed, make_variability(p.variability))
+        plans = demo_schedule(p.task, p.n_demos, p.seed, make_variability(p.variability))
+        self.plans = plans if p.only is None else [plans[i] for i in sorted(set(p.only))]
         self.mapping = ConsoleMapping(p.scale, p.console_origin, p.slave_origin)
         config = SequencerConfig(
             placement_s=p.placement_s,
@@ -174,7 +186,7 @@ class MasterNode(Node):
         total = sum(plan.script.duration for plan in self.plans) / p.speed
         self.log.info(
             "session: %d demo(s) of %s, seed %d, %.1f s of scripts at speed %g, %g Hz, scale %g",
-            p.n_demos, p.task, p.seed, total, p.speed, p.rate_hz, p.scale,
+            len(self.plans), p.task, p.seed, total, p.speed, p.rate_hz, p.scale,
         )  # fmt: skip
 
     def run(self) -> None:
@@ -249,7 +261,7 @@ class MasterNode(Node):
                 detail=event.detail,
             )
         )
-        n = len(self.plans)
+        n = self.params.n_demos
         if event.event == "demo_start":
             facts = json.loads(event.detail)
             self._demo_t0 = time.monotonic()

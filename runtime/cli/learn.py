@@ -117,11 +117,16 @@ def run(args: argparse.Namespace) -> int:
         demos = load_recorded_demonstrations(
             args.sessions, arms, task, allow_incomplete=args.allow_incomplete
         )
+        tasks = sorted({str(d.metadata.get("task")) for d in demos})
+        if len(tasks) > 1:
+            raise ValueError(
+                f"{args.sessions} holds demonstrations of {len(tasks)} tasks "
+                f"({', '.join(tasks)}); choose one with --task"
+            )
         planner = get_planner(args.planner, **params).fit(demos)
     except (RecordingError, PlanningError, ValueError) as exc:
         print(f"lfd learn: {exc}", file=sys.stderr)
         return 2
-    tasks = sorted({str(d.metadata.get("task")) for d in demos})
     path = planner.save(args.out, metadata=model_metadata(demos, tasks))
     durations = [d.duration for d in demos]
     print(

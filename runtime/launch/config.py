@@ -295,6 +295,32 @@ def validate(
 
 
 # -- overrides ------------------------------------------------------------------------------
+def format_override(key: str, value: Any) -> str:
+    """``KEY=VALUE`` with ``value`` written as TOML (the inverse of :func:`parse_override`):
+    strings quoted and escaped, so that a path with ``"``, ``\\`` or ``=`` stays one string.
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is not a str, bool, int, float, Path or a list of them.
+    """
+    return f"{key}={_toml_value(value)}"
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, Path):
+        value = str(value)
+    if isinstance(value, str):  # JSON's escapes are TOML basic-string escapes (BMP, no \/)
+        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"no TOML form for {type(value).__name__} {value!r}")
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """Split ``KEY=VALUE`` into the key path and the value (TOML value, else a string).
 

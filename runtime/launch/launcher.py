@@ -31,7 +31,13 @@ What it does, in order:
    node) and writes it to ``summary.json``.
 
 Exit codes: 0 clean stop (duration, signal, or a node finished), 1 a node failed while running
-or did not stop cleanly, 2 invalid launch file, 3 a node did not come up.
+or did not stop cleanly, 2 invalid launch file or an output folder held by another launch
+(its holder named), 3 a node did not come up.
+
+One owner per folder: the launcher holds an exclusive lock (``flock``) on
+``.lfd-launch.lock`` in the output folder from before anything is written until the end; the
+file names the holder (pid, host, command, since), which a second launch into the same folder
+prints when it is refused.
 """
 
 from __future__ import annotations
@@ -223,7 +229,22 @@ class Launcher:
 
     # -- top level -------------------------------------------------------------------------
     def run(self, duration_s: float | None = None) -> int:
-        """Launch, watch until the end condition, stop; returns the exit code."""
+        """Launch, watch until the end condition, stop; returns the exit code.
+
+        The output folder is locked first (:class:`runtime.bus.folder_lock.FolderLock`): if
+        another launch holds it, nothing is written or started and the exit code is 2."""
+        from runtime.bus.folder_lock import LAUNCH_LOCK, FolderBusy, FolderLock
+
+        try:
+            lock = FolderLock(self.out_dir, LAUNCH_LOCK, f"launch {self.config.system.name}")
+        except FolderBusy as exc:
+            self.reason = f"output folder refused: {exc}"
+            print(f"lfd launch: {self.reason}", file=sys.stderr)
+            return EXIT_CONFIG
+        except OSError as exc:
+            self.reason = f"cannot write to the output folder {self.out_dir}: {exc}"
+            print(f"lfd launch: {self.reason}", file=sys.stderr)
+            return EXIT_CONFIG
         previous = self._install_signal_handlers()
         code = EXIT_FAILURE
         try:
@@ -231,6 +252,7 @@ class Launcher:
         finally:
             code = self._shutdown(code)
             self._restore_signal_handlers(previous)
+            lock.release()
         return code
 
     def _run(self, duration_s: float | None) -> int:

@@ -45,7 +45,9 @@ own loop: an iteration longer than 0.1 s is a stall. Both go into the open file'
 ``stall_count``, ``missing``: one line per reason, shown by ``lfd inspect``). A demonstration
 that would end ``completed`` ends ``incomplete`` instead when a stream of ``complete_keys``
 (default: the slave's ``measured_cp`` and the session events, what ``lfd learn`` uses) has a
-gap or the recorder stalled longer than ``stall_s`` (0.5 s) while it was open; ``lfd learn``
+gap longer than ``max_gap_s`` (0.1 s between the stamps either side; shorter holes, a few
+samples that learning interpolates over, are listed all the same) or the recorder stalled
+longer than ``stall_s`` (1 s) while it was open; ``lfd learn``
 skips it with a warning (``--allow-incomplete`` to use it) and ``lfd record`` records that
 demonstration again. The publishers keep their congestion policy: the control streams still
 drop rather than wait for a slow recorder.
@@ -63,7 +65,17 @@ demonstration, ``recorder.dropped`` lost to a write error (the node then fails),
 ``recorder.files`` files closed, ``recorder.open`` 1 while a file is open,
 ``recorder.backlog`` samples waiting in the queue, ``recorder.lost`` messages missing by
 ``seq`` (all keys, in or out of a file), ``recorder.gaps`` gaps, ``recorder.stalls`` stalls
-noted, ``recorder.incomplete`` files closed ``incomplete``. Always ``received = written + skipped +
+noted, ``recorder.incomplete`` files closed ``incomplete``, ``recorder.refused``
+demonstrations not recorded because the folder belongs to another task.
+
+One owner per folder
+--------------------
+The recorder holds ``.lfd-recorder.lock`` in ``out_dir`` (``flock``, holder named in the
+file) while it runs: a second recorder into the same folder fails at setup naming the first.
+The folder belongs to one task: the first ``demo_start`` with a task writes
+``lfd-recordings.json`` (``{"format", "task"}``) at its root; a ``demo_start`` of another
+task is not recorded (logged as an error, counted in ``recorder.refused``); ``lfd record``
+refuses such a folder before starting anything. Always ``received = written + skipped +
 dropped``.
 
 Shutdown
@@ -84,9 +96,10 @@ import msgspec
 import zenoh
 from msgspec import Meta
 
+from runtime.bus.folder_lock import RECORDER_LOCK, FolderBusy, FolderLock
 from runtime.bus.messages import MessageError, SessionEvent, decode
 from runtime.bus.node import Node, RawInbox, RawSample, params_as_dict
-from runtime.recording import RecordingError, SessionWriter, make_session_metadata
+from runtime.recording import RecordingError, SessionWriter, claim_folder, make_session_metadata
 from runtime.recording.demonstrations import LEARNED_KEYS
 from runtime.recording.format import COMPRESSIONS, peek_header
 from runtime.recording.losses import Losses, SeqTracker
@@ -139,7 +152,12 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         float,
         Meta(ge=0.01, le=60.0, description="a stall of the recorder longer than this makes "
              "the open demonstration incomplete (s)"),
-    ] = 0.5  # fmt: skip
+    ] = 1.0  # fmt: skip
+    max_gap_s: Annotated[
+        float,
+        Meta(ge=0.0, le=60.0, description="a gap on a complete_keys stream longer than this "
+             "(by the stamps either side) makes the demonstration incomplete (s)"),
+    ] = 0.1  # fmt: skip
 
     def __post_init__(self) -> None:
         if not self.keys:
@@ -193,7 +211,10 @@ class RecorderNode(Node):
         """Resolve the output folder and declare the one raw FIFO subscription."""
         p = self.params
         self.out_dir = self._resolve_out_dir()
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        try:  # one recorder per folder (the launcher checks its own output folder likewise)
+            self.folder_lock = FolderLock(self.out_dir, RECORDER_LOCK, f"recorder {self.name}")
+        except FolderBusy as exc:
+            raise RecordingError(f"out_dir refused: {exc}") from None
         self.event_key = self.keys.session_event()
         self.exprs = [self.key(k) for k in p.keys]
         wanted = [zenoh.KeyExpr(e) for e in self.exprs]
@@ -214,7 +235,7 @@ class RecorderNode(Node):
         self.demos_started = 0
         self.files: list[Path] = []
         self._n = {"received": 0, "written": 0, "skipped": 0, "dropped": 0, "ignored": 0}
-        self._n.update(lost=0, gaps=0, stalls=0, incomplete=0)
+        self._n.update(lost=0, gaps=0, stalls=0, incomplete=0, refused=0)
         self.log.info(
             "recording %s (subscribed to %s) into %s (%s)",
             ", ".join(self.exprs),
@@ -254,9 +275,11 @@ class RecorderNode(Node):
         self._close("stopped", f"recorder stopped ({self.stop_reason or 'requested'})")
 
     def teardown(self) -> None:
-        """Close a file left open by a failure in :meth:`run`."""
+        """Close a file left open by a failure in :meth:`run`; give the folder up."""
         if getattr(self, "writer", None) is not None:
             self._close("error", "recorder failed")
+        if getattr(self, "folder_lock", None) is not None:
+            self.folder_lock.release()
 
     def _collect(self, timeout_s: float) -> list[RawSample]:
         """Everything queued (waiting up to ``timeout_s`` for the first), in reception order."""
@@ -303,7 +326,8 @@ class RecorderNode(Node):
 
     def _track(self, sample: RawSample) -> None:
         """Follow the sample's ``seq``; a gap goes into the open file's losses."""
-        gap = self.tracker.observe(sample.key, peek_header(sample.payload)[1], sample.rx_ns)
+        _, seq, stamp_ns = peek_header(sample.payload)
+        gap = self.tracker.observe(sample.key, seq, sample.rx_ns, stamp_ns)
         if gap is None:
             return
         self._n["lost"] += gap.lost
@@ -404,6 +428,13 @@ class RecorderNode(Node):
     def _open_demo(
         self, event: SessionEvent, pattern: str | None = None, mode: str = "demo"
     ) -> None:
+        if event.task and mode == "demo":
+            try:
+                claim_folder(self.out_dir, event.task)
+            except RecordingError as exc:
+                self._n["refused"] += 1
+                self.log.error("demonstration %s not recorded: %s", event.demo_index, exc)
+                return
         index = event.demo_index if event.demo_index is not None else self.demos_started
         self.demos_started += 1
         name = (pattern or self.params.file_pattern).format(index=index, task=event.task or "task")
@@ -445,7 +476,7 @@ class RecorderNode(Node):
             fsync_interval_s=p.fsync_interval_s,
             keys=self.keys,
         )
-        self.losses = Losses(self.complete_exprs, p.stall_s)
+        self.losses = Losses(self.complete_exprs, p.stall_s, p.max_gap_s)
         self.log.info("recording into %s", path)
 
     def _close(self, outcome: str, detail: str = "") -> None:

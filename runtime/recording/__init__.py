@@ -79,13 +79,16 @@ record scanner.
 
 from runtime.recording.format import (
     END_METADATA,
+    FOLDER_FILE,
     FORMAT,
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
     SESSION_METADATA,
     RecordingError,
+    claim_folder,
     decode_metadata,
     encode_metadata,
+    folder_task,
     make_session_metadata,
     message_schema,
     peek_header,
@@ -103,6 +106,7 @@ from runtime.recording.writer import SessionWriter
 
 __all__ = [
     "END_METADATA",
+    "FOLDER_FILE",
     "FORMAT",
     "MESSAGE_ENCODING",
     "SCHEMA_ENCODING",
@@ -113,8 +117,10 @@ __all__ = [
     "RecordedSession",
     "RecordingError",
     "SessionWriter",
+    "claim_folder",
     "decode_metadata",
     "encode_metadata",
+    "folder_task",
     "list_sessions",
     "make_session_metadata",
     "message_schema",

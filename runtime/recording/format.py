@@ -6,6 +6,7 @@ from __future__ import annotations
 import datetime
 import json
 import logging
+import os
 import platform
 import struct
 import time
@@ -350,3 +351,59 @@ def _read_json(source: Path | Mapping[str, Any] | None) -> Any:
 # ============================================================================================
 # Writing
 # ============================================================================================
+
+
+# ============================================================================================
+# The folder's owner task
+# ============================================================================================
+
+FOLDER_FILE = "lfd-recordings.json"
+"""At the root of a recordings folder: ``{"format", "task"}``, the one task it holds."""
+
+
+def folder_task(folder: str | Path) -> str | None:
+    """The task a recordings folder belongs to (its :data:`FOLDER_FILE`), None if unclaimed.
+
+    Raises
+    ------
+    RecordingError
+        If the file exists but is not a JSON object with a string ``task``.
+    """
+    path = Path(folder) / FOLDER_FILE
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise RecordingError(f"{path}: unreadable folder metadata: {exc}") from None
+    task = data.get("task") if isinstance(data, dict) else None
+    if not isinstance(task, str) or not task:
+        raise RecordingError(f"{path}: expected a JSON object with a non-empty 'task'")
+    return task
+
+
+def claim_folder(folder: str | Path, task: str) -> None:
+    """Make ``folder`` the recordings folder of ``task``, or check that it already is.
+
+    Raises
+    ------
+    RecordingError
+        If the folder belongs to another task (recording it there would mix the two), naming
+        both; or the metadata cannot be read or written.
+    """
+    owner = folder_task(folder)
+    if owner == task:
+        return
+    path = Path(folder) / FOLDER_FILE
+    if owner is not None:
+        raise RecordingError(
+            f"{folder} holds recordings of task {owner!r} ({path}); record {task!r} in "
+            "another folder"
+        )
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{FOLDER_FILE}.{os.getpid()}")
+        tmp.write_text(json.dumps({"format": FORMAT, "task": task}) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot write: {exc.strerror or exc}") from None

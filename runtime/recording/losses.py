@@ -30,12 +30,14 @@ MAX_LISTED = 20
 
 @dataclass(frozen=True)
 class Gap:
-    """``lost`` messages between ``after_seq`` and ``next_seq`` on ``key``, noticed at ``rx_ns``."""
+    """``lost`` messages between ``after_seq`` and ``next_seq`` on ``key``, noticed at ``rx_ns``;
+    ``span_s``: the time between the stamps of the two messages either side (None unknown)."""
 
     key: str
     after_seq: int
     next_seq: int
     rx_ns: int
+    span_s: float | None = None
 
     @property
     def lost(self) -> int:
@@ -47,26 +49,31 @@ class SeqTracker:
     """Follow the ``seq`` counters of every key and report the gaps (see the module docstring)."""
 
     def __init__(self) -> None:
-        self._last: dict[str, list[int]] = {}
+        self._last: dict[str, list[tuple[int, int | None]]] = {}
 
-    def observe(self, key: str, seq: int | None, rx_ns: int) -> Gap | None:
+    def observe(
+        self, key: str, seq: int | None, rx_ns: int, stamp_ns: int | None = None
+    ) -> Gap | None:
         """Account one received message; return the gap it reveals, if any."""
         if seq is None:
             return None
         streams = self._last.get(key)
         if streams is None:
-            self._last[key] = [seq]
+            self._last[key] = [(seq, stamp_ns)]
             return None
-        below = [i for i, last in enumerate(streams) if last < seq]
+        below = [i for i, (last, _) in enumerate(streams) if last < seq]
         if not below:  # a restart or another publisher: a new counter
-            streams.append(seq)
+            streams.append((seq, stamp_ns))
             if len(streams) > MAX_STREAMS:
                 streams.pop(0)
             return None
-        i = max(below, key=lambda j: streams[j])
-        last = streams[i]
-        streams[i] = seq
-        return Gap(key, last, seq, rx_ns) if seq > last + 1 else None
+        i = max(below, key=lambda j: streams[j][0])
+        last, last_stamp = streams[i]
+        streams[i] = (seq, stamp_ns)
+        if seq == last + 1:
+            return None
+        span = None if stamp_ns is None or last_stamp is None else (stamp_ns - last_stamp) / 1e9
+        return Gap(key, last, seq, rx_ns, span)
 
 
 @dataclass
@@ -79,10 +86,17 @@ class Losses:
         Absolute key expressions whose gaps make the recording incomplete.
     stall_s : float
         A stall of the recorder longer than this makes the recording incomplete.
+    max_gap_s : float
+        A gap on a ``complete_keys`` stream makes the recording incomplete when the stamps
+        either side are further apart than this, or are unknown (shorter holes are listed in
+        ``lost`` and ``gaps`` all the same).
     """
 
     complete_keys: Iterable[str] = ()
-    stall_s: float = 0.5
+    stall_s: float = 1.0
+    max_gap_s: float = 0.1
+    holes: dict[str, int] = field(default_factory=dict)
+    longest_hole_s: dict[str, float] = field(default_factory=dict)
     lost: dict[str, int] = field(default_factory=dict)
     gap_count: dict[str, int] = field(default_factory=dict)
     gaps: list[Gap] = field(default_factory=list)
@@ -99,6 +113,10 @@ class Losses:
         """Account a sequence gap."""
         self.lost[gap.key] = self.lost.get(gap.key, 0) + gap.lost
         self.gap_count[gap.key] = self.gap_count.get(gap.key, 0) + 1
+        if gap.span_s is None or gap.span_s > self.max_gap_s:
+            self.holes[gap.key] = self.holes.get(gap.key, 0) + 1
+            span = gap.span_s if gap.span_s is not None else float("inf")
+            self.longest_hole_s[gap.key] = max(self.longest_hole_s.get(gap.key, 0.0), span)
         if len(self.gaps) < MAX_LISTED:
             self.gaps.append(gap)
 
@@ -113,8 +131,9 @@ class Losses:
     def reasons(self) -> list[str]:
         """Why the recording is incomplete (empty: it is complete), one line each."""
         out = [
-            f"{key}: {n} message(s) lost in {self.gap_count[key]} gap(s)"
-            for key, n in sorted(self.lost.items())
+            f"{key}: {self.lost[key]} message(s) lost in {self.gap_count[key]} gap(s), "
+            f"{n} longer than {self.max_gap_s:g} s (longest {self.longest_hole_s[key]:.3f} s)"
+            for key, n in sorted(self.holes.items())
             if self._required(key)
         ]
         if self.long_stalls:
@@ -126,7 +145,8 @@ class Losses:
 
     @property
     def complete(self) -> bool:
-        """No gap on a ``complete_keys`` stream and no stall longer than ``stall_s``."""
+        """No gap longer than ``max_gap_s`` on a ``complete_keys`` stream and no stall longer
+        than ``stall_s``."""
         return not self.reasons()
 
     def metadata(self) -> dict[str, Any]:
@@ -140,6 +160,7 @@ class Losses:
                     "next_seq": g.next_seq,
                     "lost": g.lost,
                     "rx_ns": g.rx_ns,
+                    "span_s": None if g.span_s is None else round(g.span_s, 6),
                 }
                 for g in self.gaps
             ],

@@ -531,3 +531,26 @@ def test_tls_and_password_example_of_the_docs(
     )
     assert bad.wait() == 3, bad.text  # the router refuses the session
     assert "cannot open the launcher's Zenoh session" in bad.text
+
+
+def test_a_second_launch_into_a_held_output_folder_is_refused_naming_the_holder(
+    tmp_path: Path, launches: Callable[..., Proc]
+) -> None:
+    """Issue 12: two launches sharing an output folder took over each other's nodes."""
+    first = write_config(tmp_path, {"a": {"kind": "ticker", "rate_hz": 50}}, name="one")
+    second = write_config(tmp_path, {"a": {"kind": "ticker", "rate_hz": 7}}, name="two")
+    holder = launches(str(first))
+    holder.wait_for("all 1 node[(]s[)] alive")
+    spec = (tmp_path / "out" / "a.spec.json").read_text()
+    pid = int((tmp_path / "out" / "a.pid").read_text())
+    other = launches(str(second))
+    assert other.wait(30) == 2, other.text
+    assert f"is in use by launch one: pid {holder.proc.pid} on host" in other.text
+    assert "one.toml" in other.text  # the holder's command
+    assert (tmp_path / "out" / "a.spec.json").read_text() == spec  # nothing taken over
+    assert int((tmp_path / "out" / "a.pid").read_text()) == pid and is_running(pid)
+    holder.signal(signal.SIGINT)
+    assert holder.wait() == 0, holder.text
+    from runtime.bus.folder_lock import LAUNCH_LOCK, FolderLock
+
+    FolderLock(tmp_path / "out", LAUNCH_LOCK).release()  # free again once the holder is gone

@@ -229,7 +229,7 @@ def test_lost_messages_and_a_stall_are_said_and_make_a_demonstration_incomplete(
     yield a *completed* file; the end metadata says what is missing, a gap elsewhere is
     listed without making the demonstration incomplete."""
     keys = Keys(bus.prefix)
-    rec = start("rec", "recorder")
+    rec = start("rec", "recorder", {"max_gap_s": 0.0})  # any hole (published back to back)
     stats = bus.collect(keys.stats("rec"), Stats)
     ev = _publisher(bus, keys.session_event())
     state = _publisher(bus, keys.slave_measured_cp("right"))
@@ -255,7 +255,7 @@ def test_lost_messages_and_a_stall_are_said_and_make_a_demonstration_incomplete(
     demo(0, set(), set())
     demo(1, set(), {5, 6, 7})  # master poses lost: said, but not a learned stream
     demo(2, {10, 11}, set())  # two measured states lost
-    demo(3, set(), set(), stop_s=1.0)  # the recorder stopped for 1 s mid-demonstration
+    demo(3, set(), set(), stop_s=1.6)  # the recorder stopped 1.6 s mid-demonstration
     wait_until(lambda: _counter(stats, "recorder.files") == 4, 30, "four files closed")
     rec.signal(signal.SIGTERM)
     assert rec.wait(20) == 0, rec.log()
@@ -269,10 +269,33 @@ def test_lost_messages_and_a_stall_are_said_and_make_a_demonstration_incomplete(
     assert s1.end_metadata["lost"] == {pose_key: 3}
     assert s1.end_metadata["gaps"][0]["after_seq"] == 40 + 4
     assert s2.outcome == "incomplete", s2.end_metadata
-    assert s2.end_metadata["missing"] == [f"{state_key}: 2 message(s) lost in 1 gap(s)"]
+    (reason,) = s2.end_metadata["missing"]
+    assert reason.startswith(f"{state_key}: 2 message(s) lost in 1 gap(s), 1 longer than 0 s")
     assert s3.outcome == "incomplete", s3.end_metadata
     (reason,) = s3.end_metadata["missing"]
-    assert reason.startswith("recorder stalled 1 time(s) longer than 0.5 s"), reason
-    assert s3.end_metadata["stalls"][0]["duration_s"] >= 0.9
+    assert reason.startswith("recorder stalled 1 time(s) longer than 1 s"), reason
+    assert max(x["duration_s"] for x in s3.end_metadata["stalls"]) >= 1.5
     assert stats[-1].counters["recorder.incomplete"] == 2
     assert stats[-1].counters["recorder.lost"] == 5
+
+
+def test_one_recorder_per_folder_and_one_task_per_folder(
+    tmp_path: Path, bus: Bus, start: Callable[..., NodeProcess]
+) -> None:
+    """Issue 12: two recorders into one folder, or a second task into a task's folder."""
+    keys = Keys(bus.prefix)
+    rec = start("rec", "recorder", {"keys": ["session/**"]})
+    stats = bus.collect(keys.stats("rec"), Stats)
+    with pytest.raises(AssertionError, match="is in use by recorder rec: pid"):
+        start("rec2", "recorder", {"keys": ["session/**"]})  # same folder: sessions/
+    ev = _publisher(bus, keys.session_event())
+    for i, task in enumerate(["touch_and_return", "looping_single_arm", "touch_and_return"]):
+        ev.put(_event("demo_start", 2 * i, task=task, demo_index=i))
+        ev.put(_event("demo_end", 2 * i + 1, task=task, demo_index=i))
+    wait_until(lambda: _counter(stats, "recorder.refused") == 1, 20, "the other task refused")
+    wait_until(lambda: _counter(stats, "recorder.files") == 2, 20, "two files closed")
+    rec.signal(signal.SIGTERM)
+    assert rec.wait(20) == 0, rec.log()
+    names = sorted(p.name for p in (tmp_path / "sessions").glob("*.mcap"))
+    assert names == ["demo_000.mcap", "demo_002.mcap"]
+    assert "demonstration 1 not recorded" in rec.log() and "'touch_and_return'" in rec.log()

@@ -178,3 +178,28 @@ def test_incomplete_demonstrations_are_skipped_with_a_warning_unless_allowed(
     out = capsys.readouterr().out
     assert "outcome incomplete" in out and f"MISSING    {missing[0]}" in out
     assert "lost       750 message(s) by seq" in out
+
+
+def test_learn_refuses_a_folder_mixing_tasks_unless_one_is_chosen(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 12: a mixed folder was learned as one task."""
+    import argparse
+
+    from runtime.cli import learn as learn_cli
+
+    _write_demo(tmp_path / "demo_000.mcap", ["right"], RIGHT0, LEFT0)
+    _write_demo(tmp_path / "demo_001.mcap", ["right"], RIGHT0 + 0.01, LEFT0)
+    _write_demo(tmp_path / "demo_002.mcap", ["right", "left"], RIGHT0, LEFT0)
+    parser = argparse.ArgumentParser()
+    learn_cli.add_arguments(parser)
+    model = tmp_path / "m.npz"
+    args = parser.parse_args([str(tmp_path), "--planner", "mean", "--out", str(model)])
+    assert learn_cli.run(args) == 2
+    assert "2 tasks (looping_two_arms, touch_and_return); choose one with --task" in (
+        capsys.readouterr().err
+    )
+    assert not model.exists()
+    args = parser.parse_args([*map(str, [tmp_path, "--planner", "mean", "--out", model]),
+                              "--task", "touch_and_return"])  # fmt: skip
+    assert learn_cli.run(args) == 0

@@ -37,17 +37,23 @@ def test_a_restart_and_two_publishers_on_one_key_are_not_losses() -> None:
 
 def test_gaps_on_a_learned_key_or_a_long_stall_make_it_incomplete() -> None:
     t = SeqTracker()
-    losses = Losses(["p/slave/*/measured_cp"], stall_s=0.5)
+    ms = 1_000_000
+    losses = Losses(["p/slave/*/measured_cp"], stall_s=0.5, max_gap_s=0.1)
     for key in ("p/master/right/measured_cp", "p/slave/right/measured_cp"):
-        t.observe(key, 0, 0)
-    losses.add_gap(t.observe("p/master/right/measured_cp", 4, 1))
+        t.observe(key, 0, 0, 0)
+    losses.add_gap(t.observe("p/master/right/measured_cp", 4, 1, 900 * ms))
     losses.add_stall(5, 0.3)
+    losses.add_gap(t.observe("p/slave/right/measured_cp", 3, 9, 12 * ms))  # 12 ms: tolerated
     assert losses.complete and losses.reasons() == []
     meta = losses.metadata()
-    assert meta["lost"] == {"p/master/right/measured_cp": 3} and meta["stall_count"] == 1
-    losses.add_gap(t.observe("p/slave/right/measured_cp", 2, 9))
+    assert meta["lost"] == {"p/master/right/measured_cp": 3, "p/slave/right/measured_cp": 2}
+    assert meta["stall_count"] == 1 and meta["gaps"][1]["span_s"] == 0.012
+    losses.add_gap(t.observe("p/slave/right/measured_cp", 40, 9, 212 * ms))  # 200 ms hole
     assert not losses.complete
-    assert losses.reasons() == ["p/slave/right/measured_cp: 1 message(s) lost in 1 gap(s)"]
+    assert losses.reasons() == [
+        "p/slave/right/measured_cp: 38 message(s) lost in 2 gap(s), 1 longer than 0.1 s "
+        "(longest 0.200 s)"
+    ]
     losses.add_stall(9, 3.02)
     assert losses.reasons()[-1] == "recorder stalled 1 time(s) longer than 0.5 s (longest 3.02 s)"
     assert losses.metadata()["missing"] == losses.reasons()
