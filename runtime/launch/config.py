@@ -21,6 +21,8 @@ launcher does when a node fails::
     max_restarts = 3          # per node, with on_failure = "restart"
     restart_delay_s = 0.5     # pause before a restart
     sequential_start = false  # true: wait for each node to be alive before starting the next
+    hang_timeout_s = 5.0      # a running node without a heartbeat this long is hung: killed,
+                              # then on_failure (0 = not watched; else at least 2 s)
 
     [nodes.slave]             # one table per node, named by the table; start order = file order
     kind = "slave"            # a node kind of the entry-point group lfd.nodes, or "module:Class"
@@ -118,6 +120,16 @@ class LaunchSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     max_restarts: Annotated[int, Meta(ge=0)] = 3
     restart_delay_s: Annotated[float, Meta(ge=0)] = 0.5
     sequential_start: bool = False
+    hang_timeout_s: Annotated[float, Meta(ge=0)] = 5.0
+    """A running node without a heartbeat for longer than this is hung: killed and handled by
+    ``on_failure`` (0: not watched). Nodes beat at 1 Hz."""
+
+    def __post_init__(self) -> None:
+        if 0 < self.hang_timeout_s < 2.0:
+            raise ValueError(
+                f"hang_timeout_s: expected 0 (not watched) or at least 2 s (nodes beat at "
+                f"1 Hz), got {self.hang_timeout_s:g}"
+            )
 
 
 @dataclass(frozen=True)

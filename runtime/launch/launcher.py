@@ -20,7 +20,11 @@ What it does, in order:
 5. Waits until every node is alive within ``start_timeout_s`` (all at once, or one after the
    other with ``sequential_start = true``). A node that exits or stays silent is reported with
    its last log lines; the others are stopped; exit code 3.
-6. Watches: a node that exits by itself with a non-zero code (or a signal) has failed:
+6. Watches: a node that exits by itself with a non-zero code (or a signal) has failed, and so
+   has a node that is *hung*: still running but without a Heartbeat (``{prefix}/heartbeat/
+   NODE``, 1 Hz) or Stats for longer than ``[launch] hang_timeout_s`` (default 5 s; 0 = not
+   watched), e.g. SIGSTOPped or deadlocked, which keeps its liveliness token until its lease
+   ends; the launcher reports it, kills it (SIGKILL) and applies the failure policy:
    ``on_failure = "stop"`` stops the others and exits 1; ``"restart"`` restarts it, at most
    ``max_restarts`` times, then stops. A node that exits with 0 by itself has *finished*:
    the others are stopped and the launcher exits 0.
@@ -215,6 +219,7 @@ class Launcher:
         ]
         self.by_name = {r.name: r for r in self.runs}
         self.stats: dict[str, dict[str, Any]] = {}
+        self.last_beat: dict[str, float] = {}  # node -> time.monotonic() of its last heartbeat
         self.first_stats: dict[str, dict[str, Any]] = {}
         self.signals: list[int] = []
         self.rendezvous: str | None = None
@@ -358,7 +363,11 @@ class Launcher:
             name = str(sample.key_expr).rsplit("/", 1)[-1]
             self.events.put(("alive", name, sample.kind == zenoh.SampleKind.PUT))
 
+        def on_beat(sample: Any) -> None:  # any heartbeat or Stats is a sign of life
+            self.last_beat[str(sample.key_expr).rsplit("/", 1)[-1]] = time.monotonic()
+
         def on_stats(sample: Any) -> None:
+            on_beat(sample)
             try:
                 msg = decode(sample.payload.to_bytes(), Stats)
             except MessageError:
@@ -373,6 +382,9 @@ class Launcher:
             liveliness.declare_subscriber(self.keys.alive_all(), on_alive, history=True)
         )
         self._subscribers.append(self.session.declare_subscriber(self.keys.stats_all(), on_stats))
+        self._subscribers.append(
+            self.session.declare_subscriber(self.keys.heartbeat_all(), on_beat)
+        )
 
     def _already_alive(self) -> list[str]:
         """Our node names that already hold a liveliness token (only with remote endpoints).
@@ -626,8 +638,10 @@ class Launcher:
         if r.state == "starting":
             problem = self._start_problem(r)
             return None if problem is None else self._failed(r, f"restart failed: {problem}")
-        if r.state != "alive" or r.proc is None or r.proc.poll() is None:
+        if r.state != "alive" or r.proc is None:
             return None
+        if r.proc.poll() is None:
+            return self._check_hang(r)
         self._reap(r)
         r.state = "exited"
         r.stopped_by = "exited"
@@ -636,6 +650,30 @@ class Launcher:
             self.reason = f"{r.name} finished"
             return EXIT_OK
         return self._failed(r, f"it exited with {_describe_exit(r.exit_code)}")
+
+    def _check_hang(self, r: NodeRun) -> int | None:
+        """A running node silent (no Heartbeat nor Stats) for longer than ``hang_timeout_s``
+        is hung (stopped, deadlocked, starved): killed at once (SIGKILL to its group, a stopped
+        process cannot do anything else) and handled as a failure."""
+        timeout = self.config.launch.hang_timeout_s
+        if timeout <= 0 or r.alive_at is None or r.proc is None:
+            return None
+        last = max(self.last_beat.get(r.name, 0.0), r.alive_at)
+        silent = time.monotonic() - last
+        if silent <= timeout:
+            return None
+        self.output.info(
+            f"{r.name} is hung: no heartbeat for {silent:.1f} s (hang_timeout_s = {timeout:g}); "
+            "killing it"
+        )
+        self._signal(r, signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            r.proc.wait(timeout=5.0)
+        if r.proc.returncode is not None:
+            self._reap(r)
+        r.state = "exited"
+        r.stopped_by = "SIGKILL"
+        return self._failed(r, f"hung: no heartbeat for {silent:.1f} s, killed")
 
     def _failed(self, r: NodeRun, problem: str) -> int | None:
         """A node failed while running: restart it or end the launch (exit code 1)."""

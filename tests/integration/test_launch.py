@@ -554,3 +554,30 @@ def test_a_second_launch_into_a_held_output_folder_is_refused_naming_the_holder(
     from runtime.bus.folder_lock import LAUNCH_LOCK, FolderLock
 
     FolderLock(tmp_path / "out", LAUNCH_LOCK).release()  # free again once the holder is gone
+
+
+def test_a_stopped_node_is_reported_hung_killed_and_fails_the_launch(
+    tmp_path: Path, launches: Callable[..., Proc]
+) -> None:
+    """Issue 12: a SIGSTOPped node kept its liveliness token and went unnoticed."""
+    path = write_config(
+        tmp_path,
+        {"a": {"kind": "ticker", "rate_hz": 50}, "b": {"kind": "ticker", "rate_hz": 50}},
+        launch={"hang_timeout_s": 2.0},
+    )
+    launcher = launches(str(path))
+    launcher.wait_for("all 2 node[(]s[)] alive")
+    pids = node_pids(tmp_path, ["a", "b"])
+    stopped_at = time.monotonic()
+    os.kill(pids["b"], signal.SIGSTOP)
+    assert launcher.wait() == 1, launcher.text
+    took = time.monotonic() - stopped_at
+    text = launcher.text
+    assert re.search(r"b is hung: no heartbeat for [\d.]+ s \(hang_timeout_s = 2\)", text), text
+    assert "node 'b' (ticker) failed: hung: no heartbeat for" in text
+    assert "a is hung" not in text
+    assert took < 2.0 + 1.0 + 5.0, took  # timeout, one heartbeat period, stopping a
+    result = summary(tmp_path)
+    assert result["by_name"]["b"]["exit_code"] == -9
+    assert result["by_name"]["a"]["stopped_by"] == "SIGINT"
+    assert not is_running(pids["a"]) and not is_running(pids["b"])
