@@ -4,6 +4,7 @@ without a footer."""
 from __future__ import annotations
 
 import logging
+import struct
 import typing
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -57,6 +58,19 @@ class KeyStats:
         return (self.count - 1) / (span / 1e9) if self.count > 1 and span > 0 else 0.0
 
 
+MALFORMED = (
+    McapError, KeyError, IndexError, ValueError, TypeError, struct.error, EOFError,
+    OverflowError, MemoryError, UnicodeDecodeError,
+)  # fmt: skip
+"""What the mcap library raises on a damaged file (a flipped bit in an index can give any of
+these); the reader turns each into a :class:`RecordingError` naming the file."""
+
+
+def _what(exc: BaseException) -> str:
+    text = str(exc)
+    return f"{type(exc).__name__}: {text}" if not isinstance(exc, McapError) else text
+
+
 class RecordedSession:
     """A recorded session file, opened by :func:`read_session`.
 
@@ -87,8 +101,10 @@ class RecordedSession:
                 self._init_from_scan()
             else:
                 self._init_from_summary()
-        except McapError as exc:
-            raise RecordingError(f"{path}: malformed MCAP file: {exc}") from None
+        except RecordingError:
+            raise
+        except MALFORMED as exc:
+            raise RecordingError(f"{path}: malformed MCAP file: {_what(exc)}") from None
         self.metadata = decode_metadata(self._all_metadata.get(SESSION_METADATA, {}))
         self.end_metadata = decode_metadata(self._all_metadata.get(END_METADATA, {}))
         prefix = self.metadata.get("prefix")
@@ -216,8 +232,10 @@ class RecordedSession:
                 yield from self._scan_messages(match)
             else:
                 yield from self._indexed_messages(match)
-        except McapError as exc:
-            raise RecordingError(f"{self.path}: malformed MCAP file: {exc}") from None
+        except RecordingError:
+            raise
+        except MALFORMED as exc:
+            raise RecordingError(f"{self.path}: malformed MCAP file: {_what(exc)}") from None
 
     def _indexed_messages(self, match: _Matcher) -> Iterator[RecordedMessage]:
         with open(self.path, "rb") as f:

@@ -10,6 +10,7 @@ import shutil
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import msgpack
@@ -466,3 +467,52 @@ def test_lfd_inspect_text_and_json_over_a_folder(tmp_path: Path, capsys) -> None
     assert "junk.mcap: not an MCAP file" in err
     code, _, err = run(str(tmp_path / "nowhere"))
     assert code == 2 and "no such file or folder" in err
+
+
+def _read_all(path: Path) -> tuple[int, str]:
+    """Read ``path`` every way a user can; (messages read, "" or the RecordingError)."""
+    try:
+        session = read_session(path)
+        n = sum(1 for _ in session.messages())
+        sum(1 for _ in session.decoded())
+        session.summary()
+        return n, ""
+    except RecordingError as exc:
+        return -1, str(exc)
+
+
+def _flip_bits(tmp_path: Path, n_flips: int, seed: int) -> None:
+    items = _payloads(200)
+    full = tmp_path / "full.mcap"
+    _write(full, items, flush_every=60)
+    data = full.read_bytes()
+    rng = random.Random(seed)
+    bad = tmp_path / "bad.mcap"
+    errors = 0
+    for i in range(n_flips):
+        flipped = bytearray(data)
+        at = rng.randrange(len(data))
+        flipped[at] ^= 1 << rng.randrange(8)
+        if i % 2:  # half of them also cut: read by scanning
+            flipped = flipped[: rng.randrange(at + 1, len(data) + 1)]
+        bad.write_bytes(bytes(flipped))
+        t0 = time.monotonic()
+        n, error = _read_all(bad)
+        took = time.monotonic() - t0
+        assert took < 10.0, f"flip at {at}: {took:.1f} s to read (a hang?)"
+        if error:
+            errors += 1
+            assert "bad.mcap" in error, error  # the error names the file
+        else:
+            assert 0 <= n <= len(items)
+    print(f"{n_flips} flipped files: {errors} clear errors, the others read")
+
+
+def test_flipped_bits_anywhere_give_the_readable_part_or_a_clear_error(tmp_path: Path) -> None:
+    """Issue 12: a damaged file is never a crash or a hang (one bit at random places)."""
+    _flip_bits(tmp_path, 40, seed=12)
+
+
+@pytest.mark.slow
+def test_flipped_bits_many(tmp_path: Path) -> None:
+    _flip_bits(tmp_path, 3000, seed=13)
