@@ -5,6 +5,7 @@ and events are survived, record-everything mode, clean exit on SIGTERM/SIGINT.""
 from __future__ import annotations
 
 import os
+import random
 import signal
 import time
 from collections.abc import Callable
@@ -94,16 +95,19 @@ def test_two_demonstrations_give_two_files_with_counts_and_metadata(
     assert final.counters["recorder.open"] == 0
 
 
-def test_kill_9_mid_demonstration_loses_at_most_the_last_100_ms(
-    tmp_path: Path, bus: Bus, start: Callable[..., NodeProcess]
+def _kill_9_once(
+    tmp_path: Path, bus: Bus, start: Callable[..., NodeProcess], run: int, n_before_kill: int
 ) -> None:
+    """Stream poses at 1 kHz into a demonstration, SIGKILL the recorder after
+    ``n_before_kill`` of them, check what the file recovers."""
     keys = Keys(bus.prefix)
-    rec = start("rec", "recorder", {"keys": ["master/**", "session/**"]})
+    out = f"kill_{run}"
+    rec = start(f"rec{run}", "recorder", {"keys": ["master/**", "session/**"], "out_dir": out})
     ev = _publisher(bus, keys.session_event())
     pose = _publisher(bus, keys.master_measured_cp("left"))
     ev.put(_event("demo_start", 0, task="looping_single_arm", demo_index=5))
 
-    rate_hz, n_before_kill, n_after = 1000.0, 1200, 200
+    rate_hz, n_after = 1000.0, 100
     period_ns = int(1e9 / rate_hz)
     t0 = time.monotonic_ns()
     kill_ns = None
@@ -118,8 +122,10 @@ def test_kill_9_mid_demonstration_loses_at_most_the_last_100_ms(
         pose.put(encode(msg))
     assert rec.wait(10) == -signal.SIGKILL
     assert kill_ns is not None
+    ev.undeclare()
+    pose.undeclare()
 
-    (path,) = (tmp_path / "sessions").glob("*.mcap")
+    (path,) = (tmp_path / out).glob("*.mcap")
     assert path.name == "demo_005.mcap"
     s = read_session(path)
     assert s.recovered and s.outcome == "incomplete"
@@ -136,12 +142,36 @@ def test_kill_9_mid_demonstration_loses_at_most_the_last_100_ms(
     rx_lag_ms = (last.log_time_ns - last.message.stamp_ns) / 1e6
     loss_ms = (kill_ns - last.message.stamp_ns) / 1e6
     print(
-        f"kill -9: {len(seqs)} poses recovered, the last published {loss_ms:.1f} ms and "
-        f"received {since_rx_ms:.1f} ms before the kill"
+        f"kill -9 after {n_before_kill} poses: {len(seqs)} recovered, the last published "
+        f"{loss_ms:.1f} ms and received {since_rx_ms:.1f} ms before the kill"
     )
     assert since_rx_ms <= 100.0, f"lost what arrived in the last {since_rx_ms:.1f} ms"
     assert loss_ms <= 100.0 + rx_lag_ms
     assert len(seqs) >= n_before_kill - 100 - rx_lag_ms  # 1 pose per ms
+
+
+def _kill_9_at_random_moments(
+    tmp_path: Path, bus: Bus, start: Callable[..., NodeProcess], n_kills: int
+) -> None:
+    seed = random.SystemRandom().randrange(2**32)
+    rng = random.Random(seed)
+    print(f"kill -9 moments from seed {seed}")
+    for run in range(n_kills):
+        _kill_9_once(tmp_path, bus, start, run, n_before_kill=rng.randrange(150, 700))
+
+
+def test_kill_9_at_random_moments_loses_at_most_the_last_100_ms(
+    tmp_path: Path, bus: Bus, start: Callable[..., NodeProcess]
+) -> None:
+    _kill_9_at_random_moments(tmp_path, bus, start, n_kills=3)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_kill_9_twenty_times_at_random_moments(
+    tmp_path: Path, bus: Bus, start: Callable[..., NodeProcess]
+) -> None:
+    _kill_9_at_random_moments(tmp_path, bus, start, n_kills=20)
 
 
 def test_malformed_payloads_and_events_do_not_crash_the_recorder(
