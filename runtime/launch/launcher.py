@@ -249,7 +249,7 @@ class Launcher:
         except OSError as exc:
             self.reason = f"cannot write to the output folder {self.out_dir}: {exc}"
             print(f"lfd launch: {self.reason}", file=sys.stderr)
-            return EXIT_CONFIG
+            return EXIT_START
         previous = self._install_signal_handlers()
         code = EXIT_FAILURE
         try:
