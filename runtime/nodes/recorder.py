@@ -45,9 +45,12 @@ own loop: an iteration longer than 0.1 s is a stall. Both go into the open file'
 ``stall_count``, ``missing``: one line per reason, shown by ``lfd inspect``). A demonstration
 that would end ``completed`` ends ``incomplete`` instead when a stream of ``complete_keys``
 (default: the slave's ``measured_cp`` and the session events, what ``lfd learn`` uses) has a
-gap longer than ``max_gap_s`` (0.1 s between the stamps either side; shorter holes, a few
-samples that learning interpolates over, are listed all the same) or the recorder stalled
-longer than ``stall_s`` (1 s) while it was open; ``lfd learn``
+hole longer than ``max_gap_s`` (0.1 s): a ``seq`` gap whose neighbours' stamps are further
+apart (shorter holes, a few samples that learning interpolates over, are listed all the
+same), or a stream whose first or last message in the file is further than that from the
+opening or closing event's stamp (after a stall, one publisher's end event can arrive before
+another's backlog, whose tail then misses from the file), or, if ``stall_s`` > 0, a stall of
+the recorder longer than that while it was open; ``lfd learn``
 skips it with a warning (``--allow-incomplete`` to use it) and ``lfd record`` records that
 demonstration again. The publishers keep their congestion policy: the control streams still
 drop rather than wait for a slow recorder.
@@ -150,9 +153,9 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     ] = msgspec.field(default_factory=lambda: list(LEARNED_KEYS))
     stall_s: Annotated[
         float,
-        Meta(ge=0.01, le=60.0, description="a stall of the recorder longer than this makes "
-             "the open demonstration incomplete (s)"),
-    ] = 1.0  # fmt: skip
+        Meta(ge=0.0, le=60.0, description="if > 0, a stall of the recorder longer than this "
+             "makes the open demonstration incomplete by itself (s; 0: only losses do)"),
+    ] = 0.0  # fmt: skip
     max_gap_s: Annotated[
         float,
         Meta(ge=0.0, le=60.0, description="a gap on a complete_keys stream longer than this "
@@ -231,6 +234,7 @@ class RecorderNode(Node):
         self.tracker = SeqTracker()
         self.losses: Losses | None = None
         self._stall: tuple[int, int, float, int] | None = None  # begin, end, s, iterations
+        self._start_ns: int | None = None  # stamp of the event that opened the file
         self.complete_exprs = [self.key(k) for k in p.complete_keys]
         self.demos_started = 0
         self.files: list[Path] = []
@@ -302,7 +306,7 @@ class RecorderNode(Node):
             begin_ns = min(begin_ns, self._stall[0])
             duration_s = max(duration_s, self._stall[2])
         self._stall = (begin_ns, now_ns, duration_s, 2)
-        if duration_s > self.params.stall_s:
+        if duration_s > 0.5:
             self.log.warning("recorder stalled %.2f s", duration_s)
 
     def _stall_hit(self, sample: RawSample) -> None:
@@ -312,7 +316,7 @@ class RecorderNode(Node):
             return
         self._stall = None
         self.losses.add_stall(stall[1], stall[2])
-        if stall[2] > self.params.stall_s and self.writer is not None:
+        if 0 < self.params.stall_s < stall[2] and self.writer is not None:
             self.log.warning(
                 "%s: %.2f s stall of the recorder: it will be marked incomplete",
                 self.writer.path.name,
@@ -324,9 +328,12 @@ class RecorderNode(Node):
         if stall is not None:
             self._stall = None if stall[3] <= 1 else (*stall[:3], stall[3] - 1)
 
-    def _track(self, sample: RawSample) -> None:
-        """Follow the sample's ``seq``; a gap goes into the open file's losses."""
+    def _track(self, sample: RawSample, written: bool = False) -> None:
+        """Follow the sample's ``seq``; a gap goes into the open file's losses, and so do the
+        stamps of what is written."""
         _, seq, stamp_ns = peek_header(sample.payload)
+        if written and self.losses is not None:
+            self.losses.seen(sample.key, stamp_ns)
         gap = self.tracker.observe(sample.key, seq, sample.rx_ns, stamp_ns)
         if gap is None:
             return
@@ -375,7 +382,7 @@ class RecorderNode(Node):
                     self._track(sample)
                 else:
                     received += 1
-                    self._track(sample)
+                    self._track(sample, written=True)
                     self.writer.write(key, sample.payload, sample.rx_ns)
                     written += 1
         except (OSError, RecordingError):
@@ -411,7 +418,7 @@ class RecorderNode(Node):
                 self.log.warning("%s without an open demonstration: ignored", event.event)
                 return 0
             written = self._write_event(sample)
-            self._close(_outcome(event), event.detail)
+            self._close(_outcome(event), event.detail, end_ns=event.stamp_ns)
             return written
         return self._write_event(sample)
 
@@ -421,6 +428,8 @@ class RecorderNode(Node):
                 self._n["skipped"] += 1
             return 0
         self.writer.write(sample.key, sample.payload, sample.rx_ns)
+        if self.losses is not None:
+            self.losses.seen(sample.key, peek_header(sample.payload)[2])
         return 1
 
     # ----------------------------------------------------------------- files
@@ -435,6 +444,7 @@ class RecorderNode(Node):
                 self._n["refused"] += 1
                 self.log.error("demonstration %s not recorded: %s", event.demo_index, exc)
                 return
+        self._start_ns = event.stamp_ns
         index = event.demo_index if event.demo_index is not None else self.demos_started
         self.demos_started += 1
         name = (pattern or self.params.file_pattern).format(index=index, task=event.task or "task")
@@ -479,13 +489,15 @@ class RecorderNode(Node):
         self.losses = Losses(self.complete_exprs, p.stall_s, p.max_gap_s)
         self.log.info("recording into %s", path)
 
-    def _close(self, outcome: str, detail: str = "") -> None:
+    def _close(self, outcome: str, detail: str = "", end_ns: int | None = None) -> None:
         writer, self.writer = self.writer, None
         losses, self.losses = self.losses, None
         if writer is None:
             return
         end: dict[str, Any] = {"outcome": outcome, "detail": detail}
         if losses is not None:
+            if outcome == "completed":
+                losses.check_ends(self._start_ns, end_ns)
             end.update(losses.metadata())
             if outcome == "completed" and not losses.complete:
                 end["outcome"] = outcome = "incomplete"

@@ -3,9 +3,13 @@
 Every message carries ``seq``, its publisher's counter on that key (+1 per message, from 0;
 docs/protocol.md). :class:`SeqTracker` follows the counters of every key the recorder
 receives and reports the holes; :class:`Losses` accumulates the holes and the recorder's own
-stalls of one file and says whether the file is still *complete*: no hole in the streams that
-learning uses (``complete_keys``) and no stall of the recorder longer than ``stall_s``. Pure
-(no bus, no file): the recorder node feeds it.
+stalls of one file and says whether the file is still *complete*: in the streams that
+learning uses (``complete_keys``) no hole longer than ``max_gap_s``, neither inside (a ``seq``
+gap) nor at either end (the stream's first and last stamps in the file against the stamps of
+the events that opened and closed it: after a stall, the end event of one publisher can
+arrive before the backlog of another, whose tail then misses from the file), and, if
+``stall_s`` > 0, no stall of the recorder longer than that. Pure (no bus, no file): the
+recorder node feeds it.
 
 A key may have more than one publisher (two nodes publishing session events) and a publisher
 may restart (its counter starts again from 0): each key keeps up to :data:`MAX_STREAMS`
@@ -85,7 +89,8 @@ class Losses:
     complete_keys : iterable of str
         Absolute key expressions whose gaps make the recording incomplete.
     stall_s : float
-        A stall of the recorder longer than this makes the recording incomplete.
+        If > 0, a stall of the recorder longer than this makes the recording incomplete by
+        itself (default 0: only what was actually lost does; the stalls are listed anyway).
     max_gap_s : float
         A gap on a ``complete_keys`` stream makes the recording incomplete when the stamps
         either side are further apart than this, or are unknown (shorter holes are listed in
@@ -93,8 +98,10 @@ class Losses:
     """
 
     complete_keys: Iterable[str] = ()
-    stall_s: float = 1.0
+    stall_s: float = 0.0
     max_gap_s: float = 0.1
+    span: dict[str, list[int]] = field(default_factory=dict)
+    ends: list[str] = field(default_factory=list)
     holes: dict[str, int] = field(default_factory=dict)
     longest_hole_s: dict[str, float] = field(default_factory=dict)
     lost: dict[str, int] = field(default_factory=dict)
@@ -124,9 +131,35 @@ class Losses:
         """Account a stall of the recorder of ``duration_s`` that ended at ``at_ns``."""
         self.stall_total += 1
         self.longest_stall_s = max(self.longest_stall_s, duration_s)
-        self.long_stalls += duration_s > self.stall_s
+        self.long_stalls += 0 < self.stall_s < duration_s
         if len(self.stalls) < MAX_LISTED:
             self.stalls.append((at_ns, duration_s))
+
+    def seen(self, key: str, stamp_ns: int | None) -> None:
+        """Note the stamp of a message written to the file (first and last per learned key)."""
+        if stamp_ns is None or not self._required(key):
+            return
+        span = self.span.get(key)
+        if span is None:
+            self.span[key] = [stamp_ns, stamp_ns]
+        else:
+            span[0] = min(span[0], stamp_ns)
+            span[1] = max(span[1], stamp_ns)
+
+    def check_ends(self, start_ns: int | None, end_ns: int | None) -> None:
+        """Compare each learned stream's first and last stamps in the file with the stamps
+        of the opening and closing events (same host clock); a hole longer than
+        ``max_gap_s`` at either end is a reason of incompleteness."""
+        self.ends = []
+        for key, (first, last) in sorted(self.span.items()):
+            if start_ns is not None and (first - start_ns) / 1e9 > self.max_gap_s:
+                self.ends.append(
+                    f"{key}: the first {(first - start_ns) / 1e9:.3f} s after the start missing"
+                )
+            if end_ns is not None and (end_ns - last) / 1e9 > self.max_gap_s:
+                self.ends.append(
+                    f"{key}: the last {(end_ns - last) / 1e9:.3f} s before the end missing"
+                )
 
     def reasons(self) -> list[str]:
         """Why the recording is incomplete (empty: it is complete), one line each."""
@@ -136,6 +169,7 @@ class Losses:
             for key, n in sorted(self.holes.items())
             if self._required(key)
         ]
+        out += self.ends
         if self.long_stalls:
             out.append(
                 f"recorder stalled {self.long_stalls} time(s) longer than {self.stall_s:g} s "
@@ -145,8 +179,8 @@ class Losses:
 
     @property
     def complete(self) -> bool:
-        """No gap longer than ``max_gap_s`` on a ``complete_keys`` stream and no stall longer
-        than ``stall_s``."""
+        """No hole longer than ``max_gap_s`` in a ``complete_keys`` stream (and no stall longer
+        than ``stall_s`` if set)."""
         return not self.reasons()
 
     def metadata(self) -> dict[str, Any]:

@@ -43,7 +43,7 @@ def test_a_stopped_recorder_gives_an_incomplete_file_recorded_again(tmp_path: Pa
                 stopped.set()
                 time.sleep(0.3)
                 pid = int((out / "launch" / "recorder.pid").read_text())
-                os.kill(pid, signal.SIGSTOP)  # the case (stall_s is 1 s)
+                os.kill(pid, signal.SIGSTOP)  # the case
                 time.sleep(2.5)
                 os.kill(pid, signal.SIGCONT)
 
@@ -58,7 +58,7 @@ def test_a_stopped_recorder_gives_an_incomplete_file_recorded_again(tmp_path: Pa
     text = "".join(lines)
     assert code == 0, text[-4000:]
     assert stopped.is_set(), text[-4000:]
-    assert "demo 1/1 not recorded completely: incomplete (recorder stalled" in text, text[-4000:]
+    assert "demo 1/1 not recorded completely: incomplete (" in text, text[-4000:]
     assert "recording 1 demonstration(s) again: [1]" in text
     assert "1/1 demonstration(s) of touch_and_return recorded" in text
     first, again = (read_session(out / n) for n in ("demo_000.mcap", "demo_000-1.mcap"))

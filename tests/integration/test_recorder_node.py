@@ -111,6 +111,7 @@ def _kill_9_once(
     period_ns = int(1e9 / rate_hz)
     t0 = time.monotonic_ns()
     kill_ns = None
+    stamps = []  # publication stamp of every pose
     for i in range(n_before_kill + n_after):
         target = t0 + i * period_ns
         while (now := time.monotonic_ns()) < target:
@@ -119,6 +120,7 @@ def _kill_9_once(
             kill_ns = time.monotonic_ns()
             os.kill(rec.proc.pid, signal.SIGKILL)
         msg = MasterPose(arm="left", position=(i * 1e-5, 0.0, 0.0)).stamped(i)
+        stamps.append(msg.stamp_ns)
         pose.put(encode(msg))
     assert rec.wait(10) == -signal.SIGKILL
     assert kill_ns is not None
@@ -147,7 +149,9 @@ def _kill_9_once(
     )
     assert since_rx_ms <= 100.0, f"lost what arrived in the last {since_rx_ms:.1f} ms"
     assert loss_ms <= 100.0 + rx_lag_ms
-    assert len(seqs) >= n_before_kill - 100 - rx_lag_ms  # 1 pose per ms
+    # every pose published more than 100 ms (+ the arrival lag) before the kill is there
+    due = sum(1 for t in stamps if t <= kill_ns - (100.0 + rx_lag_ms) * 1e6)
+    assert len(seqs) >= due, (len(seqs), due)
 
 
 def _kill_9_at_random_moments(
@@ -259,7 +263,7 @@ def test_lost_messages_and_a_stall_are_said_and_make_a_demonstration_incomplete(
     yield a *completed* file; the end metadata says what is missing, a gap elsewhere is
     listed without making the demonstration incomplete."""
     keys = Keys(bus.prefix)
-    rec = start("rec", "recorder", {"max_gap_s": 0.0})  # any hole (published back to back)
+    rec = start("rec", "recorder", {"max_gap_s": 0.05})
     stats = bus.collect(keys.stats("rec"), Stats)
     ev = _publisher(bus, keys.session_event())
     state = _publisher(bus, keys.slave_measured_cp("right"))
@@ -270,6 +274,8 @@ def test_lost_messages_and_a_stall_are_said_and_make_a_demonstration_incomplete(
         nonlocal seq
         ev.put(_event("demo_start", 2 * index, task="t", demo_index=index))
         for i in range(40):
+            if i in skip_state or i in skip_pose:
+                time.sleep(0.04)  # the lost messages span more than max_gap_s
             if i == 20 and stop_s:
                 time.sleep(0.2)  # the recorder has taken the first 20 from its queue
                 os.kill(rec.proc.pid, signal.SIGSTOP)
@@ -286,27 +292,31 @@ def test_lost_messages_and_a_stall_are_said_and_make_a_demonstration_incomplete(
     demo(1, set(), {5, 6, 7})  # master poses lost: said, but not a learned stream
     demo(2, {10, 11}, set())  # two measured states lost
     demo(3, set(), set(), stop_s=1.6)  # the recorder stopped 1.6 s mid-demonstration
-    wait_until(lambda: _counter(stats, "recorder.files") == 4, 30, "four files closed")
+    demo(4, set(range(30, 40)), set())  # the states' tail never came: end check
+    wait_until(lambda: _counter(stats, "recorder.files") == 5, 30, "five files closed")
     rec.signal(signal.SIGTERM)
     assert rec.wait(20) == 0, rec.log()
 
     files = sorted((tmp_path / "sessions").glob("*.mcap"))
-    s0, s1, s2, s3 = (read_session(f) for f in files)
+    s0, s1, s2, s3, s4 = (read_session(f) for f in files)
     assert s0.outcome == "completed" and s0.end_metadata["missing"] == [], s0.end_metadata
     assert s0.end_metadata["lost"] == {}
     pose_key, state_key = keys.master_measured_cp("right"), keys.slave_measured_cp("right")
-    assert s1.outcome == "completed", s1.end_metadata
+    assert s1.outcome == "completed", s1.end_metadata["missing"]
     assert s1.end_metadata["lost"] == {pose_key: 3}
     assert s1.end_metadata["gaps"][0]["after_seq"] == 40 + 4
     assert s2.outcome == "incomplete", s2.end_metadata
     (reason,) = s2.end_metadata["missing"]
-    assert reason.startswith(f"{state_key}: 2 message(s) lost in 1 gap(s), 1 longer than 0 s")
-    assert s3.outcome == "incomplete", s3.end_metadata
-    (reason,) = s3.end_metadata["missing"]
-    assert reason.startswith("recorder stalled 1 time(s) longer than 1 s"), reason
-    assert max(x["duration_s"] for x in s3.end_metadata["stalls"]) >= 1.5
+    assert reason.startswith(f"{state_key}: 2 message(s) lost in 1 gap(s), 1 longer than")
+    # A stall that lost nothing (these publishers block) is said, the file stays complete.
+    assert s3.outcome == "completed", s3.end_metadata["missing"]
+    stalls = [x["duration_s"] for s in (s2, s3) for x in s.end_metadata["stalls"]]
+    assert max(stalls) >= 1.5  # in the file whose messages it held back (s3, or s2 if late)
+    assert s4.outcome == "incomplete", s4.end_metadata
+    (reason,) = s4.end_metadata["missing"]
+    assert reason.startswith(f"{state_key}: the last 0.") and "s before the end missing" in reason
     assert stats[-1].counters["recorder.incomplete"] == 2
-    assert stats[-1].counters["recorder.lost"] == 5
+    assert stats[-1].counters["recorder.lost"] == 5  # a tail is not seen by seq
 
 
 def test_one_recorder_per_folder_and_one_task_per_folder(

@@ -71,3 +71,29 @@ def test_listings_are_bounded_but_the_totals_count_everything() -> None:
     assert len(meta["gaps"]) == MAX_LISTED and meta["gap_count"] == {"p/x": 199}
     assert meta["lost"] == {"p/x": 199} and meta["stall_count"] == 200
     assert "longest 2.00 s" in losses.reasons()[-1]
+
+
+def test_a_learned_stream_missing_at_either_end_makes_it_incomplete() -> None:
+    ms = 1_000_000
+    losses = Losses(["p/slave/*/measured_cp"], max_gap_s=0.1)
+    for t in range(50, 900, 4):  # 250 Hz from 50 ms after the start to 900 ms
+        losses.seen("p/slave/right/measured_cp", t * ms)
+        losses.seen("p/master/right/measured_cp", 0)  # not a learned stream
+    losses.check_ends(0, 990 * ms)
+    assert losses.complete  # 50 ms at the start and 94 ms at the end: within 0.1 s
+    losses.check_ends(-100 * ms, 1500 * ms)
+    assert losses.reasons() == [
+        "p/slave/right/measured_cp: the first 0.150 s after the start missing",
+        "p/slave/right/measured_cp: the last 0.602 s before the end missing",
+    ]
+    assert losses.metadata()["missing"] == losses.reasons()
+
+
+def test_a_stall_alone_counts_only_when_stall_s_is_set() -> None:
+    assert Losses(["p/x"]).complete
+    quiet = Losses(["p/x"])
+    quiet.add_stall(1, 5.0)
+    assert quiet.complete and quiet.metadata()["stall_count"] == 1
+    strict = Losses(["p/x"], stall_s=1.0)
+    strict.add_stall(1, 5.0)
+    assert not strict.complete
