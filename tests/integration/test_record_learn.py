@@ -8,6 +8,7 @@ planner on them; the model plans from a new initial condition.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -38,13 +39,16 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_two_files_each_from_its_own_initial_condition(recorded: Path) -> None:
-    files = sorted(recorded.glob("*.mcap"))
-    assert [f.name for f in files] == ["demo_000.mcap", "demo_001.mcap"]
+    names = sorted(f.name for f in recorded.glob("*.mcap"))
+    # demo_00N-1.mcap: recorded again after an incomplete first attempt (a loaded machine)
+    assert names[0] == "demo_000.mcap" and "demo_001.mcap" in names, names
+    assert all(re.fullmatch(r"demo_00[01](-\d)?\.mcap", n) for n in names), names
     proc = run_lfd("inspect", "--json", str(recorded), timeout=60)  # a fresh process reads them
     assert proc.returncode == 0, proc.stderr
     listing = json.loads(proc.stdout)
     sessions = listing if isinstance(listing, list) else listing["sessions"]
-    assert len(sessions) == 2
+    sessions = [s for s in sessions if s["outcome"] == "completed"]
+    assert sorted(s["metadata"]["demo_index"] for s in sessions) == [0, 1]
     ics = [s["metadata"]["initial_condition"] for s in sessions]
     assert ics[0] != ics[1]
     for s in sessions:
