@@ -1,10 +1,14 @@
-"""``lfd record`` with the recorder stopped (SIGSTOP) mid-demonstration, real processes: the
-file is marked incomplete with what it misses, the demonstration is recorded again, and
-``lfd learn`` learns only from the complete one (issue 12)."""
+"""Fault tests with the whole recording system (real processes; behind the slow marker):
+``lfd record`` with the recorder stopped (SIGSTOP) mid-demonstration: the stall is said in
+the file it hit, every file that ends ``completed`` is complete (checked again from its
+messages), an incomplete one is recorded again and ``lfd learn`` learns only from the
+completed ones; the interpolator SIGSTOPped or SIGKILLed: the slave at rest first, then the
+launcher reports it (issue 12)."""
 
 from __future__ import annotations
 
 import datetime
+import itertools
 import json
 import os
 import re
@@ -14,6 +18,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from node_procs import REPO, run_lfd
@@ -58,18 +63,40 @@ def test_a_stopped_recorder_gives_an_incomplete_file_recorded_again(tmp_path: Pa
     text = "".join(lines)
     assert code == 0, text[-4000:]
     assert stopped.is_set(), text[-4000:]
-    assert "demo 1/1 not recorded completely: incomplete (" in text, text[-4000:]
-    assert "recording 1 demonstration(s) again: [1]" in text
-    assert "1/1 demonstration(s) of touch_and_return recorded" in text
-    first, again = (read_session(out / n) for n in ("demo_000.mcap", "demo_000-1.mcap"))
-    assert first.outcome == "incomplete" and first.end_metadata["missing"]
-    assert again.outcome == "completed" and again.end_metadata["missing"] == []
+    assert "1/1 demonstration(s) of touch_and_return recorded" in text, text[-4000:]
+    sessions = [read_session(p) for p in sorted(out.glob("*.mcap"))]
+    stalls = [x["duration_s"] for s in sessions for x in s.end_metadata.get("stalls", [])]
+    assert max(stalls) >= 2.0, stalls  # the stop is said in the file it hit
+    completed = [s for s in sessions if s.outcome == "completed"]
+    assert completed
+    for s in completed:  # checked again from the file alone: a completed file that took the
+        _check_complete(s)  # stop lost nothing (the backlog waited in the socket buffers)
+    if "not recorded completely: incomplete" in text:
+        assert "recording 1 demonstration(s) again: [1]" in text
 
     model = tmp_path / "m.npz"
     learn = run_lfd("learn", str(out), "--planner", "mean", "--out", str(model), timeout=60)
     assert learn.returncode == 0, learn.stderr
-    assert "from 1 demonstration(s)" in learn.stdout
-    assert "skipping incomplete" in learn.stderr and "demo_000.mcap" in learn.stderr
+    assert f"from {len(completed)} demonstration(s)" in learn.stdout
+
+
+def _check_complete(session: Any, max_gap_s: float = 0.1) -> None:
+    """The slave's measured states of a completed file, recomputed from its messages: no
+    ``seq`` gap whose neighbours are more than ``max_gap_s`` apart, and the stream reaches
+    within ``max_gap_s`` of the demo_start and demo_end stamps (what the recorder promises;
+    a slave that itself published late is not a loss)."""
+    events = [m.message for m in session.decoded("lfd/session/event")]
+    start, end = events[0].stamp_ns, events[-1].stamp_ns
+    assert [events[0].event, events[-1].event] == ["demo_start", "demo_end"]
+    for arm in ("right", "left"):
+        states = sorted(
+            (m.message.seq, m.message.stamp_ns)
+            for m in session.decoded(f"lfd/slave/{arm}/measured_cp")
+        )
+        for (s0, t0), (s1, t1) in itertools.pairwise(states):
+            assert s1 == s0 + 1 or (t1 - t0) / 1e9 <= max_gap_s, f"{session.path} {arm}: lost"
+        stamps = [t for _, t in states]
+        assert (min(stamps) - start) / 1e9 <= max_gap_s and (end - max(stamps)) / 1e9 <= max_gap_s
 
 
 @pytest.mark.parametrize("sig", [signal.SIGSTOP, signal.SIGKILL], ids=["SIGSTOP", "SIGKILL"])
