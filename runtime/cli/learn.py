@@ -35,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--arms", nargs="+", choices=ARMS, default=None, help="learned arms")
     parser.add_argument("--task", default=None, help="only sessions of this task")
+    parser.add_argument(
+        "--allow-incomplete",
+        action="store_true",
+        help="also learn from demonstrations marked incomplete (messages lost; a warning each)",
+    )
 
 
 class LearnConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -116,12 +121,19 @@ def run(args: argparse.Namespace) -> int:
         arms = args.arms or conf.arms or None
         task = args.task or conf.task
         planner = get_planner(args.planner, **params)  # bad parameters: before reading data
-        demos = load_recorded_demonstrations(args.sessions, arms, task)
+        demos = load_recorded_demonstrations(
+            args.sessions, arms, task, allow_incomplete=args.allow_incomplete
+        )
+        tasks = sorted({str(d.metadata.get("task")) for d in demos})
+        if len(tasks) > 1:
+            raise ValueError(
+                f"{args.sessions} holds demonstrations of {len(tasks)} tasks "
+                f"({', '.join(tasks)}); choose one with --task"
+            )
         planner.fit(demos)
     except (RecordingError, PlanningError, ValueError) as exc:
         print(f"lfd learn: {exc}", file=sys.stderr)
         return 2
-    tasks = sorted({str(d.metadata.get("task")) for d in demos})
     path = planner.save(args.out, metadata=model_metadata(demos, tasks))
     durations = [d.duration for d in demos]
     print(

@@ -24,6 +24,8 @@ launcher does when a node fails::
     sequential_start = false  # true: wait for each node to be alive before starting the next
     realtime_cpus = []        # pin the real-time nodes (kinds with a fixed-rate loop) to these
                               # cores, e.g. [1]; [] = no pinning (os.sched_setaffinity)
+    hang_timeout_s = 5.0      # a running node without a heartbeat this long is hung: killed,
+                              # then on_failure (0 = not watched; else at least 2 s)
 
     [nodes.slave]             # one table per node, named by the table; start order = file order
     kind = "slave"            # a node kind of the entry-point group lfd.nodes, or "module:Class"
@@ -130,6 +132,16 @@ class LaunchSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     restart_delay_s: Annotated[float, Meta(ge=0)] = 0.5
     sequential_start: bool = False
     realtime_cpus: tuple[Annotated[int, Meta(ge=0, le=4095)], ...] = ()
+    hang_timeout_s: Annotated[float, Meta(ge=0)] = 5.0
+    """A running node without a heartbeat for longer than this is hung: killed and handled by
+    ``on_failure`` (0: not watched). Nodes beat at 1 Hz."""
+
+    def __post_init__(self) -> None:
+        if 0 < self.hang_timeout_s < 2.0:
+            raise ValueError(
+                f"hang_timeout_s: expected 0 (not watched) or at least 2 s (nodes beat at "
+                f"1 Hz), got {self.hang_timeout_s:g}"
+            )
 
 
 @dataclass(frozen=True)
@@ -328,6 +340,32 @@ def validate(
 
 
 # -- overrides ------------------------------------------------------------------------------
+def format_override(key: str, value: Any) -> str:
+    """``KEY=VALUE`` with ``value`` written as TOML (the inverse of :func:`parse_override`):
+    strings quoted and escaped, so that a path with ``"``, ``\\`` or ``=`` stays one string.
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is not a str, bool, int, float, Path or a list of them.
+    """
+    return f"{key}={_toml_value(value)}"
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, Path):
+        value = str(value)
+    if isinstance(value, str):  # JSON's escapes are TOML basic-string escapes (BMP, no \/)
+        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f")
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"no TOML form for {type(value).__name__} {value!r}")
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """Split ``KEY=VALUE`` into the key path and the value (TOML value, else a string).
 

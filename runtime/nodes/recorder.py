@@ -35,6 +35,26 @@ Files
 - ``out_dir`` defaults to ``<output folder of the system>/sessions``; a relative ``out_dir``
   is taken under the system's output folder.
 
+Losses
+------
+Nothing lost goes unsaid. Every received sample's ``seq`` is followed per key
+(:class:`runtime.recording.losses.SeqTracker`); a jump is a gap (messages dropped on the way,
+e.g. by a ``drop`` publisher while the recorder was stalled). The recorder also times its
+own loop: an iteration longer than 0.1 s is a stall. Both go into the open file's
+``lfd.session_end`` metadata (``lost`` per key, ``gaps``, ``gap_count``, ``stalls``,
+``stall_count``, ``missing``: one line per reason, shown by ``lfd inspect``). A demonstration
+that would end ``completed`` ends ``incomplete`` instead when a stream of ``complete_keys``
+(default: the slave's ``measured_cp`` and the session events, what ``lfd learn`` uses) has a
+hole longer than ``max_gap_s`` (0.1 s): a ``seq`` gap whose neighbours' stamps are further
+apart (shorter holes, a few samples that learning interpolates over, are listed all the
+same), or a stream whose first or last message in the file is further than that from the
+opening or closing event's stamp (after a stall, one publisher's end event can arrive before
+another's backlog, whose tail then misses from the file), or, if ``stall_s`` > 0, a stall of
+the recorder longer than that while it was open; ``lfd learn``
+skips it with a warning (``--allow-incomplete`` to use it) and ``lfd record`` records that
+demonstration again. The publishers keep their congestion policy: the control streams still
+drop rather than wait for a slow recorder.
+
 A session event that does not decode is counted (``rejected.*`` in Stats, as every node
 does), logged with rate limiting, still recorded as raw bytes (when the event key is one of
 the recorded keys), and otherwise ignored.
@@ -46,7 +66,19 @@ Counters (in Stats, besides the base ones)
 demonstration, ``recorder.dropped`` lost to a write error (the node then fails),
 ``recorder.ignored`` samples of other keys (``{prefix}/**`` subscription only),
 ``recorder.files`` files closed, ``recorder.open`` 1 while a file is open,
-``recorder.backlog`` samples waiting in the queue. Always ``received = written + skipped +
+``recorder.backlog`` samples waiting in the queue, ``recorder.lost`` messages missing by
+``seq`` (all keys, in or out of a file), ``recorder.gaps`` gaps, ``recorder.stalls`` stalls
+noted, ``recorder.incomplete`` files closed ``incomplete``, ``recorder.refused``
+demonstrations not recorded because the folder belongs to another task.
+
+One owner per folder
+--------------------
+The recorder holds ``.lfd-recorder.lock`` in ``out_dir`` (``flock``, holder named in the
+file) while it runs: a second recorder into the same folder fails at setup naming the first.
+The folder belongs to one task: the first ``demo_start`` with a task writes
+``lfd-recordings.json`` (``{"format", "task"}``) at its root; a ``demo_start`` of another
+task is not recorded (logged as an error, counted in ``recorder.refused``); ``lfd record``
+refuses such a folder before starting anything. Always ``received = written + skipped +
 dropped``.
 
 Shutdown
@@ -59,6 +91,7 @@ exit code 0.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -66,12 +99,17 @@ import msgspec
 import zenoh
 from msgspec import Meta
 
+from runtime.bus.folder_lock import RECORDER_LOCK, FolderBusy, FolderLock
 from runtime.bus.messages import MessageError, SessionEvent
 from runtime.bus.node import Node, RawInbox, RawSample, params_as_dict
-from runtime.recording import RecordingError, SessionWriter, make_session_metadata
-from runtime.recording.format import COMPRESSIONS
+from runtime.recording import RecordingError, SessionWriter, claim_folder, make_session_metadata
+from runtime.recording.demonstrations import LEARNED_KEYS
+from runtime.recording.format import COMPRESSIONS, peek_header
+from runtime.recording.losses import Losses, SeqTracker
 
 _PATTERN_FIELDS = {"index": 0, "task": "task"}
+STALL_NOTED_NS = 100_000_000
+"""A loop iteration longer than this (0.1 s) is noted as a stall in the open file."""
 
 
 class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -113,18 +151,26 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     chunk_size: Annotated[
         int, Meta(ge=1024, description="close a chunk beyond this many bytes")
     ] = 4 * 2**20
+    complete_keys: Annotated[
+        list[str],
+        Meta(description="keys (relative) whose sequence gaps make a demonstration incomplete"),
+    ] = msgspec.field(default_factory=lambda: list(LEARNED_KEYS))
+    stall_s: Annotated[
+        float,
+        Meta(ge=0.0, le=60.0, description="if > 0, a stall of the recorder longer than this "
+             "makes the open demonstration incomplete by itself (s; 0: only losses do)"),
+    ] = 0.0  # fmt: skip
+    max_gap_s: Annotated[
+        float,
+        Meta(ge=0.0, le=60.0, description="a gap on a complete_keys stream longer than this "
+             "(by the stamps either side) makes the demonstration incomplete (s)"),
+    ] = 0.1  # fmt: skip
 
     def __post_init__(self) -> None:
         if not self.keys:
             raise ValueError("keys: expected at least one key expression")
-        for i, key in enumerate(self.keys):
-            rel = key.strip("/")
-            if not rel:
-                raise ValueError(f"keys[{i}]: empty key expression")
-            try:
-                zenoh.KeyExpr(f"p/{rel}")
-            except zenoh.ZError:
-                raise ValueError(f"keys[{i}]: {key!r} is not a valid key expression") from None
+        _check_key_exprs("keys", self.keys)
+        _check_key_exprs("complete_keys", self.complete_keys)
         for name in ("file_pattern", "execution_pattern", "session_file"):
             value = getattr(self, name)
             try:
@@ -135,6 +181,17 @@ class RecorderParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 ) from None
             if not formatted or "/" in formatted or formatted in (".", ".."):
                 raise ValueError(f"{name}: expected a plain file name, got {value!r}")
+
+
+def _check_key_exprs(name: str, exprs: list[str]) -> None:
+    for i, key in enumerate(exprs):
+        rel = key.strip("/")
+        if not rel:
+            raise ValueError(f"{name}[{i}]: empty key expression")
+        try:
+            zenoh.KeyExpr(f"p/{rel}")
+        except zenoh.ZError:
+            raise ValueError(f"{name}[{i}]: {key!r} is not a valid key expression") from None
 
 
 def _outcome(event: SessionEvent) -> str:
@@ -161,7 +218,10 @@ class RecorderNode(Node):
         """Resolve the output folder and declare the one raw FIFO subscription."""
         p = self.params
         self.out_dir = self._resolve_out_dir()
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        try:  # one recorder per folder (the launcher checks its own output folder likewise)
+            self.folder_lock = FolderLock(self.out_dir, RECORDER_LOCK, f"recorder {self.name}")
+        except FolderBusy as exc:
+            raise RecordingError(f"out_dir refused: {exc}") from None
         self.event_key = self.keys.session_event()
         self.exprs = [self.key(k) for k in p.keys]
         wanted = [zenoh.KeyExpr(e) for e in self.exprs]
@@ -175,9 +235,15 @@ class RecorderNode(Node):
             self._wanted_exprs = wanted
             self.inbox = self.subscribe_raw(self.keys.all(), "fifo")
         self.writer: SessionWriter | None = None
+        self.tracker = SeqTracker()
+        self.losses: Losses | None = None
+        self._stall: tuple[int, int, float, int] | None = None  # begin, end, s, iterations
+        self._start_ns: int | None = None  # stamp of the event that opened the file
+        self.complete_exprs = [self.key(k) for k in p.complete_keys]
         self.demos_started = 0
         self.files: list[Path] = []
         self._n = {"received": 0, "written": 0, "skipped": 0, "dropped": 0, "ignored": 0}
+        self._n.update(lost=0, gaps=0, stalls=0, incomplete=0, refused=0)
         self.log.info(
             "recording %s (subscribed to %s) into %s (%s)",
             ", ".join(self.exprs),
@@ -201,19 +267,27 @@ class RecorderNode(Node):
         if not p.split_on_events:
             self._open(p.session_file.format(**_PATTERN_FIELDS), mode="session")
         wake_s = min(0.02, p.flush_interval_s / 2)
+        last_ns = time.monotonic_ns()
         while not self.stopping.is_set():
             batch = self._collect(wake_s)
+            now_ns = time.monotonic_ns()  # a stall is noted before its batch is handled
+            if now_ns - last_ns > STALL_NOTED_NS:
+                self._on_stall(now_ns, (now_ns - last_ns) / 1e9)
+            last_ns = now_ns
             if batch:
                 self._handle(batch)
+            self._expire_stall()
             if self.writer is not None:
                 self.writer.maybe_flush()
         self._handle(self._collect(0.0))
         self._close("stopped", f"recorder stopped ({self.stop_reason or 'requested'})")
 
     def teardown(self) -> None:
-        """Close a file left open by a failure in :meth:`run`."""
+        """Close a file left open by a failure in :meth:`run`; give the folder up."""
         if getattr(self, "writer", None) is not None:
             self._close("error", "recorder failed")
+        if getattr(self, "folder_lock", None) is not None:
+            self.folder_lock.release()
 
     def _collect(self, timeout_s: float) -> list[RawSample]:
         """Everything queued (waiting up to ``timeout_s`` for the first), in reception order."""
@@ -223,6 +297,54 @@ class RecorderNode(Node):
             return rest
         rest.insert(0, first)
         return rest
+
+    def _on_stall(self, now_ns: int, duration_s: float) -> None:
+        """Note a stall of the loop (SIGSTOP, a machine that starved it, a slow disk).
+
+        The stall belongs to the file that the first sample received after its start goes
+        to (what was queued before it was not delayed by it), looked for during the next
+        two iterations (the backlog that the stall held back)."""
+        self._n["stalls"] += 1
+        begin_ns = now_ns - int(duration_s * 1e9)
+        if self._stall is not None:  # two close together: one, from the first's start
+            begin_ns = min(begin_ns, self._stall[0])
+            duration_s = max(duration_s, self._stall[2])
+        self._stall = (begin_ns, now_ns, duration_s, 2)
+        if duration_s > 0.5:
+            self.log.warning("recorder stalled %.2f s", duration_s)
+
+    def _stall_hit(self, sample: RawSample) -> None:
+        """Give the pending stall to the open file if ``sample`` arrived after it began."""
+        stall = self._stall
+        if stall is None or sample.rx_ns <= stall[0] or self.losses is None:
+            return
+        self._stall = None
+        self.losses.add_stall(stall[1], stall[2])
+        if 0 < self.params.stall_s < stall[2] and self.writer is not None:
+            self.log.warning(
+                "%s: %.2f s stall of the recorder: it will be marked incomplete",
+                self.writer.path.name,
+                stall[2],
+            )
+
+    def _expire_stall(self) -> None:
+        stall = self._stall
+        if stall is not None:
+            self._stall = None if stall[3] <= 1 else (*stall[:3], stall[3] - 1)
+
+    def _track(self, sample: RawSample, written: bool = False) -> None:
+        """Follow the sample's ``seq``; a gap goes into the open file's losses, and so do the
+        stamps of what is written."""
+        _, seq, stamp_ns = peek_header(sample.payload)
+        if written and self.losses is not None:
+            self.losses.seen(sample.key, stamp_ns)
+        gap = self.tracker.observe(sample.key, seq, sample.rx_ns, stamp_ns)
+        if gap is None:
+            return
+        self._n["lost"] += gap.lost
+        self._n["gaps"] += 1
+        if self.losses is not None:
+            self.losses.add_gap(gap)
 
     def _is_wanted(self, key: str) -> bool:
         """Whether ``key`` is under one of ``keys`` (only with the ``{prefix}/**`` subscription)."""
@@ -248,16 +370,23 @@ class RecorderNode(Node):
             for sample in batch:
                 done += 1
                 key = sample.key
+                if self._stall is not None:
+                    self._stall_hit(sample)  # an end event: to the file it closes
                 if key == event_key:
                     received += self.record_events
                     written += self._on_event(sample)
+                    self._track(sample)
+                    if self._stall is not None:
+                        self._stall_hit(sample)  # a start event: to the file it opens
                 elif filtered and not self._is_wanted(key):
                     n["ignored"] += 1
                 elif self.writer is None:
                     received += 1
                     n["skipped"] += 1
+                    self._track(sample)
                 else:
                     received += 1
+                    self._track(sample, written=True)
                     self.writer.write(key, sample.payload, sample.rx_ns)
                     written += 1
         except (OSError, RecordingError):
@@ -293,7 +422,7 @@ class RecorderNode(Node):
                 self.log.warning("%s without an open demonstration: ignored", event.event)
                 return 0
             written = self._write_event(sample)
-            self._close(_outcome(event), event.detail)
+            self._close(_outcome(event), event.detail, end_ns=event.stamp_ns)
             return written
         return self._write_event(sample)
 
@@ -303,6 +432,8 @@ class RecorderNode(Node):
                 self._n["skipped"] += 1
             return 0
         self.writer.write(sample.key, sample.payload, sample.rx_ns)
+        if self.losses is not None:
+            self.losses.seen(sample.key, peek_header(sample.payload)[2])
         return 1
 
     # ----------------------------------------------------------------- files
@@ -310,6 +441,14 @@ class RecorderNode(Node):
     def _open_demo(
         self, event: SessionEvent, pattern: str | None = None, mode: str = "demo"
     ) -> None:
+        if event.task and mode == "demo":
+            try:
+                claim_folder(self.out_dir, event.task)
+            except RecordingError as exc:
+                self._n["refused"] += 1
+                self.log.error("demonstration %s not recorded: %s", event.demo_index, exc)
+                return
+        self._start_ns = event.stamp_ns
         index = event.demo_index if event.demo_index is not None else self.demos_started
         self.demos_started += 1
         name = (pattern or self.params.file_pattern).format(index=index, task=event.task or "task")
@@ -351,13 +490,26 @@ class RecorderNode(Node):
             fsync_interval_s=p.fsync_interval_s,
             keys=self.keys,
         )
+        self.losses = Losses(self.complete_exprs, p.stall_s, p.max_gap_s)
         self.log.info("recording into %s", path)
 
-    def _close(self, outcome: str, detail: str = "") -> None:
+    def _close(self, outcome: str, detail: str = "", end_ns: int | None = None) -> None:
         writer, self.writer = self.writer, None
+        losses, self.losses = self.losses, None
         if writer is None:
             return
-        writer.close({"outcome": outcome, "detail": detail})
+        end: dict[str, Any] = {"outcome": outcome, "detail": detail}
+        if losses is not None:
+            if outcome == "completed":
+                losses.check_ends(self._start_ns, end_ns)
+            end.update(losses.metadata())
+            if outcome == "completed" and not losses.complete:
+                end["outcome"] = outcome = "incomplete"
+                self._n["incomplete"] += 1
+                self.log.warning(
+                    "%s is incomplete: %s", writer.path.name, "; ".join(losses.reasons())
+                )
+        writer.close(end)
         self.files.append(writer.path)
         self.log.info(
             "closed %s: %d messages on %d keys (%s)",

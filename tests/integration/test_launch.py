@@ -534,3 +534,53 @@ def test_tls_and_password_example_of_the_docs(
     )
     assert bad.wait() == 3, bad.text  # the router refuses the session
     assert "cannot open the launcher's Zenoh session" in bad.text
+
+
+def test_a_second_launch_into_a_held_output_folder_is_refused_naming_the_holder(
+    tmp_path: Path, launches: Callable[..., Proc]
+) -> None:
+    """Issue 12: two launches sharing an output folder took over each other's nodes."""
+    first = write_config(tmp_path, {"a": {"kind": "ticker", "rate_hz": 50}}, name="one")
+    second = write_config(tmp_path, {"a": {"kind": "ticker", "rate_hz": 7}}, name="two")
+    holder = launches(str(first))
+    holder.wait_for("all 1 node[(]s[)] alive")
+    spec = (tmp_path / "out" / "a.spec.json").read_text()
+    pid = int((tmp_path / "out" / "a.pid").read_text())
+    other = launches(str(second))
+    assert other.wait(30) == 2, other.text
+    assert f"is in use by launch one: pid {holder.proc.pid} on host" in other.text
+    assert "one.toml" in other.text  # the holder's command
+    assert (tmp_path / "out" / "a.spec.json").read_text() == spec  # nothing taken over
+    assert int((tmp_path / "out" / "a.pid").read_text()) == pid and is_running(pid)
+    holder.signal(signal.SIGINT)
+    assert holder.wait() == 0, holder.text
+    from runtime.bus.folder_lock import LAUNCH_LOCK, FolderLock
+
+    FolderLock(tmp_path / "out", LAUNCH_LOCK).release()  # free again once the holder is gone
+
+
+def test_a_stopped_node_is_reported_hung_killed_and_fails_the_launch(
+    tmp_path: Path, launches: Callable[..., Proc]
+) -> None:
+    """Issue 12: a SIGSTOPped node kept its liveliness token and went unnoticed."""
+    path = write_config(
+        tmp_path,
+        {"a": {"kind": "ticker", "rate_hz": 50}, "b": {"kind": "ticker", "rate_hz": 50}},
+        launch={"hang_timeout_s": 2.0},
+    )
+    launcher = launches(str(path))
+    launcher.wait_for("all 2 node[(]s[)] alive")
+    pids = node_pids(tmp_path, ["a", "b"])
+    stopped_at = time.monotonic()
+    os.kill(pids["b"], signal.SIGSTOP)
+    assert launcher.wait() == 1, launcher.text
+    took = time.monotonic() - stopped_at
+    text = launcher.text
+    assert re.search(r"b is hung: no heartbeat for [\d.]+ s \(hang_timeout_s = 2\)", text), text
+    assert "node 'b' (ticker) failed: hung: no heartbeat for" in text
+    assert "a is hung" not in text
+    assert took < 2.0 + 1.0 + 5.0, took  # timeout, one heartbeat period, stopping a
+    result = summary(tmp_path)
+    assert result["by_name"]["b"]["exit_code"] == -9
+    assert result["by_name"]["a"]["stopped_by"] == "SIGINT"
+    assert not is_running(pids["a"]) and not is_running(pids["b"])
