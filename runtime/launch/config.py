@@ -24,7 +24,7 @@ launcher does when a node fails::
     sequential_start = false  # true: wait for each node to be alive before starting the next
     realtime_cpus = []        # pin the real-time nodes (kinds with a fixed-rate loop) to these
                               # cores, e.g. [1]; [] = no pinning (os.sched_setaffinity)
-    hang_timeout_s = 5.0      # a running node without a heartbeat this long is hung: killed,
+    hang_timeout_s = 10.0     # a running node without a heartbeat this long is hung: killed,
                               # then on_failure (0 = not watched; else at least 2 s)
 
     [nodes.slave]             # one table per node, named by the table; start order = file order
@@ -132,7 +132,7 @@ class LaunchSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     restart_delay_s: Annotated[float, Meta(ge=0)] = 0.5
     sequential_start: bool = False
     realtime_cpus: tuple[Annotated[int, Meta(ge=0, le=4095)], ...] = ()
-    hang_timeout_s: Annotated[float, Meta(ge=0)] = 5.0
+    hang_timeout_s: Annotated[float, Meta(ge=0)] = 10.0
     """A running node without a heartbeat for longer than this is hung: killed and handled by
     ``on_failure`` (0: not watched). Nodes beat at 1 Hz."""
 

@@ -22,7 +22,7 @@ What it does, in order:
    its last log lines; the others are stopped; exit code 3.
 6. Watches: a node that exits by itself with a non-zero code (or a signal) has failed, and so
    has a node that is *hung*: still running but without a Heartbeat (``{prefix}/heartbeat/
-   NODE``, 1 Hz) or Stats for longer than ``[launch] hang_timeout_s`` (default 5 s; 0 = not
+   NODE``, 1 Hz) or Stats for longer than ``[launch] hang_timeout_s`` (default 10 s; 0 = not
    watched), e.g. SIGSTOPped or deadlocked, which keeps its liveliness token until its lease
    ends; the launcher reports it, kills it (SIGKILL) and applies the failure policy:
    ``on_failure = "stop"`` stops the others and exits 1; ``"restart"`` restarts it, at most
