@@ -22,10 +22,13 @@ fallback when no setpoint comes, and the bound on the step rate, see "Stepping o
    measured tip (read from the tip link), joints and joint velocities, the tip setpoint applied
    in this step (the last accepted target, or the hold), and the operating state; with
    ``publish_setpoint_cp`` also the applied setpoint on ``{prefix}/slave/{arm}/setpoint_cp``.
-   The states are stamped at the end of the step and, with ``publish_thread`` (default),
-   built and sent by the node's publisher thread (a ring of one per key, so a slow ``put``
-   never delays a step; a state replaced before it was sent counts in
-   ``publish_overwritten[KEY]``).
+   The states are stamped at the end of the step and sent by the control thread; with
+   ``publish_thread`` (off by default) they are built and sent by the node's publisher thread
+   instead (a ring of one per key, so a slow ``put`` never delays a step; a state replaced
+   before it was sent counts in ``publish_overwritten[KEY]``). Off by default because it
+   loses states: at a load average of 1.5 the thread sent about 1 in 3 of a 1 kHz arm's
+   states (it runs only when the control thread gives up the GIL), and the recorder and the
+   judges of an execution want every one.
 
 Time-outs
 ---------
@@ -147,8 +150,8 @@ class SlaveParams(LoopParams, frozen=True):
         bool, Meta(description="step when fresh setpoints arrive (the clock as fallback)")
     ] = True
     publish_thread: Annotated[
-        bool, Meta(description="build and send the states on a publisher thread")
-    ] = True
+        bool, Meta(description="build and send the states on a publisher thread (drops some)")
+    ] = False
 
     def __post_init__(self) -> None:
         tips = {

@@ -168,7 +168,7 @@ def test_colliding_setpoint_is_refused_and_the_arm_holds(
         n_before = len(states["right"])
         wait_until(lambda: time.monotonic() - t_fault > 0.6, 5, "0.6 s of refusals")
         held = list(states["right"])[n_before:]
-        assert len(held) > 300
+        assert len(held) > 120  # 0.6 s at 200 Hz or more (1 kHz nominal; see MIN_REST_STATES)
         assert all(_near(s.position, RIGHT) and _near(s.setpoint_position, RIGHT) for s in held)
         assert sum(f.code == "collision" for f in faults) == 1
         # A valid setpoint again: followed.

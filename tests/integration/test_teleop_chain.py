@@ -66,6 +66,11 @@ REST_TOLERANCE = 1e-5
 """A tip at rest stays within this distance (m) of where it stopped."""
 REST_WINDOW_S = 0.1
 """Length of the window (s) over which a tip at rest is checked."""
+MIN_REST_STATES = 20
+"""Fewest states in the rest window to judge rest: a slave stepping at 200 Hz or more. It
+steps at 1 kHz when the machine keeps up; on a slow day (the slave's tick p50 870 us against
+1 ms, 2026-12-16) 230-300 Hz was measured here. Its rate is a benchmark's figure
+(tools/bench_teleop.py), not this test's."""
 REST_SETTLE_S = 0.02
 """Time (s) after the watchdog fault before the tips must be at rest (the core holds the
 measured joints from the next step on; tests/integration/test_slave_node.py sees 5 ms)."""
@@ -174,7 +179,7 @@ def rest_window(states: list[SlaveState], t_from: float) -> list[SlaveState]:
 
 def assert_at_rest(window: list[SlaveState], what: str) -> None:
     """Every state of ``window`` within REST_TOLERANCE of the first, joints still."""
-    assert len(window) > 30, f"{what}: only {len(window)} states in {REST_WINDOW_S} s"
+    assert len(window) >= MIN_REST_STATES, f"{what}: only {len(window)} states in {REST_WINDOW_S} s"
     p = positions(window)
     spread = float(np.linalg.norm(p - p[0], axis=1).max())
     speed = float(np.abs(np.array([s.joint_velocities for s in window])).max())
