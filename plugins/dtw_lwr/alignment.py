@@ -29,9 +29,15 @@ After every round the time maps are composed with the inverse of their mean phas
 runs at the demonstrations' average pace. The discrete DTW paths can still flip between
 two near-equal alignments of one stretch from round to round (a limit cycle of 1-4 steps);
 with re-centring on, a round that does not shrink the largest change of a time map by at
-least 10 % is averaged with the previous maps (a relaxation step: the flip halves every
-round), so the rounds converge (``converged``, ``n_iter`` and the per-round ``shifts``
-report it).
+least 30 % is relaxed: the k-th such round moves the maps only 2**-k of the way to the new
+alignment (the flip halves, then quarters...), so the rounds converge (``converged``,
+``n_iter`` and the per-round ``shifts`` report it): over 5 seeds x 9 leave-one-out folds of
+each of the three tasks, within 6 rounds on touch and 4 on the loops (``max_iter`` 10).
+
+Conditioning (``condition``, off by default): the reference of demonstration j is the
+smoothed reference plus what j's initial condition predicts at every aligned step
+(:func:`conditioned_offsets`), so demonstrations whose paths are offset by their initial
+conditions (the touch's contact moves with the left tip) are aligned by their shape.
 
 A warping path is strictly increasing in both indices, but a (2, 1) step skips a reference
 index and a (1, 2) step skips a demonstration sample. The time map tau_i^j is therefore the
@@ -101,7 +107,11 @@ class Alignment:
     shifts: list[float]
 
 
-_CONTRACTION = 0.9  # a round whose shift is not below this share of the last one is damped
+CONDITION_RIDGE = 0.01
+"""Ridge of the per-step affine fit of :func:`conditioned_offsets`, relative to the trace of
+the initial conditions' scatter over K."""
+
+_CONTRACTION = 0.7  # a round whose shift is not below this share of the last one is damped
 
 TIME_MODES = ("resample", "common_step")
 """Accepted values of ``time_mode`` (see the module docstring)."""
@@ -271,18 +281,45 @@ def recentre(phases: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(grid, mean, phi) for phi in phases])
 
 
+def conditioned_offsets(normalised: np.ndarray, ics: np.ndarray) -> np.ndarray:
+    """What the initial condition predicts of each demonstration, step by step.
+
+    The least-squares affine fit, at every aligned step, of the time-normalised
+    demonstrations on their initial conditions (ridge-regularised by ``CONDITION_RIDGE``
+    of the trace of their covariance), evaluated at each one's own initial condition,
+    minus the mean: the reference of demonstration j is then ``z + offsets[j]``.
+
+    Parameters
+    ----------
+    normalised : ndarray of shape (M, N, D)
+    ics : ndarray of shape (M, K)
+
+    Returns
+    -------
+    offsets : ndarray of shape (M, N, D)
+    """
+    m, n, d = normalised.shape
+    x = ics - ics.mean(axis=0)
+    y = (normalised - normalised.mean(axis=0)).reshape(m, n * d)
+    gram = x.T @ x
+    gram[np.diag_indices_from(gram)] += CONDITION_RIDGE * np.trace(gram) / x.shape[1] + 1e-300
+    hat = x @ np.linalg.solve(gram, x.T)  # (M, M)
+    return (hat @ y).reshape(m, n, d)
+
+
 def _warp_round(
     demos: Sequence[Demonstration],
     resampled: list[np.ndarray],
-    reference_pos: np.ndarray,
+    references: np.ndarray,
     warp_smoothing: float,
     metric: str,
 ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
-    """Step 3 for every demonstration: paths, time maps (seconds) and DTW costs."""
-    n_steps = reference_pos.shape[0]
+    """Step 3 for every demonstration (against ``references[j]``, shape (M, N, D)): paths,
+    time maps (seconds) and DTW costs."""
+    n_steps = references.shape[1]
     paths, taus, costs = [], np.empty((len(demos), n_steps)), np.empty(len(demos))
     for j, (demo, samples) in enumerate(zip(demos, resampled, strict=True)):
-        costs[j], path = dtw(reference_pos, samples, metric=metric)
+        costs[j], path = dtw(references[j], samples, metric=metric)
         index = smooth_time_map(time_map_from_path(path, n_steps), warp_smoothing)
         taus[j] = index * (demo.duration / (samples.shape[0] - 1))
         paths.append(path)
@@ -316,6 +353,7 @@ def align(
     time_mode: str = "resample",
     recentre_maps: bool = True,
     strict: bool = False,
+    condition: bool = False,
 ) -> Alignment:
     """Time-normalise demonstrations (Algorithm 1, steps 1-3).
 
@@ -375,22 +413,26 @@ def align(
         warnings.warn(line, stacklevel=2)
     demos = [demos[j] for j in kept]
     durations = np.array([d.duration for d in demos])
+    ics = np.stack([d.initial_condition for d in demos])
     resampled = _resample_all(demos, n_steps, time_mode, time_step)
     noise = noise_from_bandwidth(smoother_bandwidth, len(demos))
     tau = np.stack([initial_time_map(d.duration, n_steps) for d in demos])  # eq. 3
     normalised = _read_all(demos, tau)
     n_dims, converged, n_iter, shifts = normalised.shape[2], False, 0, []
+    damped = 0  # rounds damped so far: the k-th damped round moves 2**-k of the way
     step_j = durations[:, None] / (n_steps - 1)  # one reference step of each demo, seconds
     for n_iter in range(1, max_iter + 1):  # noqa: B007 - n_iter is reported
         reference = kalman_smoother(normalised, noise).means
-        paths, new_tau, costs = _warp_round(
-            demos, resampled, reference[:, :n_dims], warp_smoothing, metric
-        )
+        references = np.broadcast_to(reference[:, :n_dims], normalised.shape)
+        if condition:
+            references = references + conditioned_offsets(normalised, ics)
+        paths, new_tau, costs = _warp_round(demos, resampled, references, warp_smoothing, metric)
         if recentre_maps:
             new_tau = recentre(new_tau / durations[:, None]) * durations[:, None]
             shift = float(np.max(np.abs(new_tau - tau) / step_j))
             if shifts and shift >= _CONTRACTION * shifts[-1]:  # a limit cycle: damp it
-                new_tau = 0.5 * (tau + new_tau)
+                damped += 1
+                new_tau = tau + (new_tau - tau) / 2.0**damped
         shifts.append(float(np.max(np.abs(new_tau - tau) / step_j)))
         converged = shifts[-1] <= tol
         tau = new_tau

@@ -142,6 +142,13 @@ class DTWLWRPlanner(Planner):
         by leave-one-out over the training demonstrations (:mod:`.tuning`): the plan is
         ``mean_i + c_i (eq11_i - mean_i)``, so the initial condition weighs where it predicts
         the motion (the start) and not where it only adds noise. False: eq. 11 at every step.
+    condition : bool, default False
+        In step 3, align each demonstration with the reference plus what its initial
+        condition predicts (the per-step affine fit of the current round,
+        :func:`.alignment.conditioned_offsets`), so that paths offset by their initial
+        condition are aligned by their shape, not by their offset. False: one reference for
+        all, the printed Algorithm 1 (on the emulated touch it turns 31 of 45 leave-one-out
+        successes over 5 seeds into 33; not the default until letters2d is re-checked).
 
     Attributes
     ----------
@@ -221,6 +228,7 @@ class DTWLWRPlanner(Planner):
         strict: bool = False,
         sign: str = "plus",
         blend: bool = True,
+        condition: bool = False,
     ) -> None:
         self.n_steps = check_number("n_steps", n_steps, low=3, integer=True)
         self.d = check_choice("d", d, ("cv", "diameter"), low_open=True)
@@ -242,10 +250,16 @@ class DTWLWRPlanner(Planner):
                 )
         self.metric, self.time_mode, self.sign = metric, time_mode, sign
         self.demo_bandwidth = check_number("demo_bandwidth", demo_bandwidth, low=0.0)
-        for pname, value in (("recentre", recentre), ("strict", strict), ("blend", blend)):
+        for pname, value in (
+            ("recentre", recentre),
+            ("strict", strict),
+            ("blend", blend),
+            ("condition", condition),
+        ):
             if not isinstance(value, bool):
                 raise ValueError(f"parameter {pname}: expected true or false, got {value!r}")
         self.recentre, self.strict, self.blend = recentre, strict, blend
+        self.condition = condition
 
     def fit(self, demos: Sequence[Demonstration]) -> Self:
         """Time-normalise the demonstrations, tune the kernel, store what planning needs.
@@ -277,6 +291,7 @@ class DTWLWRPlanner(Planner):
             time_mode=self.time_mode,
             recentre_maps=self.recentre,
             strict=self.strict,
+            condition=self.condition,
         )
         kept = [demos[j] for j in result.kept]
         ics = np.stack([demo.initial_condition for demo in kept])
@@ -435,7 +450,8 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
 
     Registered as ``dtw_lwr_literal`` so that ``lfd eval`` reports it beside the default:
     common time step (``time_mode="common_step"``), no re-centring, no smoothing of the
-    time maps or of the demonstrations, the fixed radius ``d="diameter"``, no
+    time maps or of the demonstrations, one reference for all (``condition=False``), the
+    fixed radius ``d="diameter"``, no
     regularisation (``reg=0``: the pseudo-inverse) and no per-step shrinkage. The parameters
     are those of :class:`DTWLWRPlanner`, with these defaults.
     """
@@ -458,6 +474,7 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
         strict: bool = False,
         sign: str = "plus",
         blend: bool = False,
+        condition: bool = False,
     ) -> None:
         super().__init__(
             n_steps=n_steps,
@@ -474,4 +491,5 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
             strict=strict,
             sign=sign,
             blend=blend,
+            condition=condition,
         )

@@ -90,6 +90,7 @@ def test_registered_with_its_defaults() -> None:
         "strict": False,
         "sign": "plus",
         "blend": True,
+        "condition": False,
     }
 
 
