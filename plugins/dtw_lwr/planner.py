@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from typing import Any, Self
@@ -202,8 +203,13 @@ class DTWLWRPlanner(Planner):
     mean_flat_, slope_ : ndarray of shape (N * D,) and (K, N * D)
         For that kernel the plan is affine in the query: ``mean_flat_ + (query - mu_ini_)
         @ slope_`` (the shrunk eq. 11, flattened), computed once at ``fit``.
+    affine_ : ndarray of shape (1 + K, N * D + M)
+        ``[[mean_flat_, 1 / M], [slope_, gain_.T]]``: for that kernel ``[1, query - mu_ini_]
+        @ affine_`` is the flattened plan followed by its weights (one matrix product).
     duration_all_ : float
         Mean duration of the demonstrations (the plan's duration for that kernel).
+    ones_ : ndarray of shape (M,)
+        Ones: a copy is the kernel h of that kernel.
     phase_ : ndarray of shape (N,)
         linspace(0, 1, N): the plan's times are ``phase_ * duration``.
     blend_flat_ : ndarray of shape (N * D,)
@@ -320,7 +326,12 @@ class DTWLWRPlanner(Planner):
         flat = self.lwr_states_.reshape(ics.shape[0], -1)
         self.mean_flat_ = flat.mean(axis=0)
         self.slope_ = (self.gain_.T @ flat) * self.blend_flat_
+        m = ics.shape[0]
+        self.affine_ = np.block(
+            [[self.mean_flat_, np.full(m, 1.0 / m)], [self.slope_, self.gain_.T]]
+        )
         self.duration_all_ = float(self.durations_.mean())
+        self.ones_ = np.ones(m)
         return self
 
     def _tune(self, ics: np.ndarray) -> None:
@@ -345,14 +356,11 @@ class DTWLWRPlanner(Planner):
         self.d_, self.reg_, self.blend_ = cv.d, cv.reg, cv.blend
         self.cv_d_grid_, self.cv_reg_grid_, self.cv_errors_ = cv.d_grid, cv.reg_grid, cv.errors
 
-    def _all_in_kernel(
-        self, ics: np.ndarray, query: np.ndarray, offset: np.ndarray, d: float
-    ) -> bool:
-        """Whether every demonstration lies within ``d`` of the query: first the cheap
-        sufficient test ||q - mu_ini|| + max_j ||xi_ini^j - mu_ini|| <= d (triangle
-        inequality), else the distances themselves."""
-        if float(np.sqrt(offset @ offset)) + float(self.ic_radius_) <= d:
-            return True
+    @staticmethod
+    def _all_in_kernel(ics: np.ndarray, query: np.ndarray, d: float) -> bool:
+        """Whether every demonstration lies within ``d`` of the query (``plan`` first tries
+        the cheap sufficient test ||q - mu_ini|| + max_j ||xi_ini^j - mu_ini|| <= d, by the
+        triangle inequality)."""
         diff = ics - query
         return bool(((diff * diff).sum(axis=1) <= d * d).all())
 
@@ -405,43 +413,50 @@ class DTWLWRPlanner(Planner):
         except AttributeError:
             self.check_fitted()  # raises NotFittedError
             raise
-        query = self.check_query(initial_condition, ics.shape[1])
-        d, sign = float(self.d_), SIGNS[self.sign]
-        m = ics.shape[0]
-        offset = query - self.mu_ini_
-        lwr_states = self.lwr_states_
-        n_steps, n_dims = lwr_states.shape[1], lwr_states.shape[2]
-        if self._all_in_kernel(ics, query, offset, d):  # the kernel fixed at fit: affine in q
-            h, n_in = np.ones(m), m
-            flat = offset @ self.slope_
-            flat += self.mean_flat_
-            weights = self.gain_ @ offset
-            weights += 1.0 / m
-            duration = float(self.duration_all_)
+        m, k = ics.shape
+        query = initial_condition
+        if not (type(query) is np.ndarray and query.dtype == np.float64 and query.shape == (k,)):
+            query = self.check_query(query, k)
+        d = self.d_
+        n_steps, n_dims = self.lwr_states_.shape[1], self.lwr_states_.shape[2]
+        row = np.empty(k + 1)
+        row[0] = 1.0
+        offset = np.subtract(query, self.mu_ini_, out=row[1:])  # plan never writes to query
+        square = float(offset @ offset)
+        if not math.isfinite(square):  # NaN/inf in the query (check_query names it)
+            query = self.check_query(query, k)
+        if math.sqrt(square) + self.ic_radius_ <= d or self._all_in_kernel(ics, query, d):
+            # the kernel fixed at fit: the plan is affine in the query
+            h, n_in = self.ones_.copy(), m
+            out = row @ self.affine_
+            flat, weights = out[: n_steps * n_dims], out[n_steps * n_dims :]
+            duration = self.duration_all_
         else:
             h = box_kernel(ics, query, d)
             n_in = int(h.sum())
             pair = np.empty((2, m))  # the kernel-weighted mean, and eq. 11 minus it
             pair[0] = h / n_in
-            pair[1] = lwr_weights(ics, h, query, float(self.reg_), sign) - pair[0]
-            rows = pair @ lwr_states.reshape(m, n_steps * n_dims)
+            pair[1] = lwr_weights(ics, h, query, self.reg_, SIGNS[self.sign]) - pair[0]
+            rows = pair @ self.lwr_states_.reshape(m, n_steps * n_dims)
             flat = rows[1]
             flat *= self.blend_flat_  # c_i repeated over the D columns of step i
             flat += rows[0]
             weights = pair[0] + pair[1]
             duration = float(h @ self.durations_) / n_in
-        states = flat.reshape(n_steps, n_dims)
+        times = self.phase_ * duration
         diagnostics = {
             "weights": weights,
             "kernel": h,
             "n_in_kernel": n_in,
             "d": d,
-            "reg": float(self.reg_),
+            "reg": self.reg_,
             "duration": duration,
         }
-        times = self.phase_ * duration
+        states = flat.reshape(n_steps, n_dims)
         diagnostics["plan_ms"] = (time.perf_counter() - start) * 1e3
-        return Trajectory(times=times, states=states, diagnostics=diagnostics)
+        # Valid by construction: float64, N rows each, times increasing (duration > 0) and
+        # the states an affine map of finite arrays at a finite query.
+        return Trajectory.trusted(times, states, diagnostics)
 
 
 class LiteralDTWLWRPlanner(DTWLWRPlanner):

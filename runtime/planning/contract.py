@@ -171,6 +171,20 @@ class Trajectory:
         object.__setattr__(self, "times", times)
         object.__setattr__(self, "states", states)
 
+    @classmethod
+    def trusted(
+        cls, times: np.ndarray, states: np.ndarray, diagnostics: dict[str, Any]
+    ) -> Trajectory:
+        """A trajectory without the checks of the constructor, for a planner whose output is
+        valid by construction: ``times`` a float64 array of shape (N,), strictly increasing,
+        ``states`` a finite float64 array of shape (N, D). On a plan of N = 1000, D = 6 the
+        checks cost about as much as the plan's own arithmetic."""
+        trajectory = object.__new__(cls)
+        object.__setattr__(trajectory, "times", times)
+        object.__setattr__(trajectory, "states", states)
+        object.__setattr__(trajectory, "diagnostics", diagnostics)
+        return trajectory
+
 
 def normalised_phase(t: np.ndarray) -> np.ndarray:
     """Map timestamps to the phase s = (t - t[0]) / (t[-1] - t[0]) in [0, 1].

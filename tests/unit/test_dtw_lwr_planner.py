@@ -287,9 +287,19 @@ def test_local_kernel_uses_only_the_near_demonstrations(demos: list[Demonstratio
 def test_plan_has_no_side_effects_and_is_deterministic(fitted: DTWLWRPlanner) -> None:
     before = {k: np.array(v, copy=True) for k, v in fitted.learned_state().items() if k != "paths_"}
     query = fitted.initial_conditions_.mean(axis=0)
+    given = query.copy()
     first = fitted.plan(query)
+    kept = first.states.copy()
+    for arr in (
+        first.states,
+        first.times,
+        first.diagnostics["weights"],
+        first.diagnostics["kernel"],
+    ):
+        arr *= 2.0  # the caller owns what plan returns: nothing here is the model's
     second = fitted.plan(query)
-    np.testing.assert_array_equal(first.states, second.states)
+    np.testing.assert_array_equal(kept, second.states)
+    np.testing.assert_array_equal(query, given)
     for key, value in before.items():
         np.testing.assert_array_equal(np.asarray(getattr(fitted, key)), value)
 
