@@ -96,17 +96,22 @@ def task_success_fn(task: str, return_tolerance: float | None = None):
 
     The plan is judged against the held-out demonstration's true start (its first recorded
     right tip), with ``return_tolerance`` (m; default :data:`sim.tasks.RETURN_TOLERANCE`)
-    for the return of TOUCH AND RETURN.
+    for the return of TOUCH AND RETURN, and around the held-out demonstration's true left
+    tip: static at its right start plus the initial condition, or, when the task moves it
+    (LOOPING WITH TWO ARMS), the recorded left tip read at the plan's normalised times (the
+    plan's own left arm is only its estimate of where the left shaft will be; at execution
+    both tips are measured).
     """
-    from sim.tasks import RETURN_TOLERANCE, split_states, task_success
+    from runtime.planning.metrics import time_normalise
+    from sim.tasks import RETURN_TOLERANCE, STATE_DIM, split_states, task_success
 
     tolerance = RETURN_TOLERANCE if return_tolerance is None else return_tolerance
 
     def success(traj, held_out) -> dict[str, Any]:
-        # The left tip is where the held-out demonstration had it: its right start plus
-        # the initial condition (at execution both tips are measured).
         start = held_out.states[0, :3]
         right, left = split_states(task, traj.states, held_out.initial_condition, right_start=start)
+        if STATE_DIM[task] == 6:
+            left = time_normalise(held_out.t, held_out.states, len(right))[:, 3:]
         result = task_success(task, right, left, right_start=start, return_tolerance=tolerance)
         return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in result.items()}
 
