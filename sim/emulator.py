@@ -59,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from runtime.control.easein import min_jerk
 from sim.instruments import shaft_length
 from sim.scene import (
     ARMS,
@@ -70,7 +71,6 @@ from sim.scene import (
 )
 from sim.tasks import STATE_DIM, DemoScript, Variability, check_task, make_script
 from sim.tasks import sample_initial_conditions as _sample_ics
-from sim.variability import min_jerk
 
 __all__ = [
     "PHASES",

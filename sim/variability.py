@@ -21,11 +21,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-
-def min_jerk(x: np.ndarray | float) -> np.ndarray:
-    """Minimum-jerk blend ``10 x^3 - 15 x^4 + 6 x^5`` of ``x`` clipped to [0, 1] (same shape)."""
-    x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
-    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+from runtime.control.easein import min_jerk
 
 
 @dataclass(frozen=True)
