@@ -91,7 +91,9 @@ def parse_params(items: list[str], planners: list[str]) -> dict[str, dict[str, A
         raise SystemExit(f"lfd eval: {exc}") from None
 
 
-def task_success_fn(task: str, return_tolerance: float | None = None):
+def task_success_fn(
+    task: str, return_tolerance: float | None = None, contact_clearance: float | None = None
+):
     """A success function for :func:`runtime.planning.evaluation.leave_one_out` on ``task``.
 
     The plan is judged against the held-out demonstration's true start (its first recorded
@@ -101,6 +103,11 @@ def task_success_fn(task: str, return_tolerance: float | None = None):
     (LOOPING WITH TWO ARMS), the recorded left tip read at the plan's normalised times (the
     plan's own left arm is only its estimate of where the left shaft will be; at execution
     both tips are measured).
+
+    ``contact_clearance`` (m; None: the plan as planned) judges the plan as the executive
+    sends it to the slave: its right tip kept that far from contact by
+    :func:`sim.execution.keep_clearance` (the executive's ``contact_clearance``), which
+    removes a penetration but not a missed touch (the rules themselves do not change).
     """
     from runtime.planning.metrics import time_normalise
     from sim.tasks import RETURN_TOLERANCE, STATE_DIM, split_states, task_success
@@ -112,6 +119,16 @@ def task_success_fn(task: str, return_tolerance: float | None = None):
         right, left = split_states(task, traj.states, held_out.initial_condition, right_start=start)
         if STATE_DIM[task] == 6:
             left = time_normalise(held_out.t, held_out.states, len(right))[:, 3:]
+        if contact_clearance is not None:
+            from sim.execution import keep_clearance
+
+            if left.ndim == 2:  # against the true left track
+                kept, _ = keep_clearance(
+                    np.hstack([right, left]), ("right", "left"), left[0], contact_clearance
+                )
+            else:
+                kept, _ = keep_clearance(right, ("right",), left, contact_clearance)
+            right = kept[:, :3]
         result = task_success(task, right, left, right_start=start, return_tolerance=tolerance)
         return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in result.items()}
 

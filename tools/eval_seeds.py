@@ -3,7 +3,8 @@
 For each task and seed, 9 demonstrations (``sim.tasks.generate_demonstrations``); each held
 out in turn, the planner learns on the other 8 and plans from the held-out initial
 condition; the plan is judged by ``sim.tasks.task_success`` against the held-out start (the
-same success function as ``lfd eval``). Beside the registered planners, the plain mean of
+same success function as ``lfd eval``), as planned and as executed (after the executive's
+contact clearance, :data:`CONTACT_CLEARANCE`). Beside the registered planners, the plain mean of
 the other demonstrations (in normalised time) is scored the same way (``mean``), and the
 residual of a global affine fit of the clean scripts (``sim.tasks.affine_residual``) is
 printed per task.
@@ -28,37 +29,54 @@ from sim.evaluation import task_success_fn
 from sim.tasks import TASKS, affine_residual, generate_demonstrations, return_tolerance
 
 N_STEPS = 200
+CONTACT_CLEARANCE = 0.0004
+"""The executive's default ``contact_clearance`` (m): "as executed" judges each plan after
+:func:`sim.execution.keep_clearance`, as the executive sends it to the slave."""
 
 
-def mean_of_others(demos: list, success) -> tuple[float, int]:
-    """Mean error (m) and successes of the plain mean of the other demonstrations."""
-    errors, successes = [], 0
+def mean_of_others(demos: list, success, executed) -> tuple[float, int, int]:
+    """Mean error (m), successes as planned and as executed of the plain mean of the other
+    demonstrations."""
+    errors, successes, executed_successes = [], 0, 0
     for j, held in enumerate(demos):
         others = [time_normalise(d.t, d.states, N_STEPS) for i, d in enumerate(demos) if i != j]
         states = np.mean(others, axis=0)
         errors.append(mean_error(states, time_normalise(held.t, held.states, N_STEPS)))
         plan = Trajectory(np.linspace(0.0, 1.0, N_STEPS), states)
         successes += bool(success(plan, held)["success"])
-    return float(np.mean(errors)), successes
+        executed_successes += bool(executed(plan, held)["success"])
+    return float(np.mean(errors)), successes, executed_successes
 
 
 def evaluate(tasks, seeds, planners, params) -> dict[str, Any]:
     """Per task and planner: successes and mean error per seed."""
     results: dict[str, Any] = {}
     for task in tasks:
-        results[task] = {name: {"successes": [], "mean_error": []} for name in [*planners, "mean"]}
+        results[task] = {
+            name: {"successes": [], "executed_successes": [], "mean_error": []}
+            for name in [*planners, "mean"]
+        }
         for seed in seeds:
             demos = generate_demonstrations(task, 9, seed)
             success = task_success_fn(task, return_tolerance(demos))
+            executed = task_success_fn(task, return_tolerance(demos), CONTACT_CLEARANCE)
             for name in planners:
-                summary, _ = leave_one_out(
+                summary, plans = leave_one_out(
                     demos, name, params.get(name), success_fn=success, timing_repeats=1
                 )
                 trials = summary.trials
                 results[task][name]["successes"].append(sum(bool(t.success) for t in trials))
+                results[task][name]["executed_successes"].append(
+                    sum(
+                        bool(executed(plan, held)["success"])
+                        for plan, held in zip(plans, demos, strict=True)
+                        if plan is not None
+                    )
+                )
                 results[task][name]["mean_error"].append(summary.aggregate()["mean_error"])
-            err, ok = mean_of_others(demos, success)
+            err, ok, ok_executed = mean_of_others(demos, success, executed)
             results[task]["mean"]["successes"].append(ok)
+            results[task]["mean"]["executed_successes"].append(ok_executed)
             results[task]["mean"]["mean_error"].append(err)
         results[task]["affine_residual"] = [affine_residual(task, 9, s) for s in seeds]
     return results
@@ -66,16 +84,20 @@ def evaluate(tasks, seeds, planners, params) -> dict[str, Any]:
 
 def table(results: dict[str, Any]) -> str:
     lines = [
-        "| task | planner | successes per seed (of 9) | total | mean error (mm) |",
-        "|---|---|---|---:|---:|",
+        "| task | planner | successes per seed (of 9) | total | as executed, per seed | total "
+        "| mean error (mm) |",
+        "|---|---|---|---:|---|---:|---:|",
     ]
     for task, per in results.items():
         for name, r in per.items():
             if name == "affine_residual":
                 continue
+            n = 9 * len(r["successes"])
             counts = " ".join(str(c) for c in r["successes"])
+            executed = " ".join(str(c) for c in r["executed_successes"])
             lines.append(
-                f"| {task} | {name} | {counts} | {sum(r['successes'])}/{9 * len(counts.split())} "
+                f"| {task} | {name} | {counts} | {sum(r['successes'])}/{n} | {executed} "
+                f"| {sum(r['executed_successes'])}/{n} "
                 f"| {1e3 * float(np.mean(r['mean_error'])):.2f} |"
             )
     lines += [

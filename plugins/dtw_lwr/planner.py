@@ -143,6 +143,17 @@ class DTWLWRPlanner(Planner):
         by leave-one-out over the training demonstrations (:mod:`.tuning`): the plan is
         ``mean_i + c_i (eq11_i - mean_i)``, so the initial condition weighs where it predicts
         the motion (the start) and not where it only adds noise. False: eq. 11 at every step.
+    anchor : bool or "cv", default False
+        With ``blend``, shrink the covariance term towards the kernel-weighted mean of the
+        demonstrations' displacements from their starts, added to eq. 11's start
+        (:func:`.tuning.anchored_base`), instead of towards the kernel-weighted mean: the
+        start stays where the initial condition puts it and the rest of the motion falls
+        back to the mean motion from there (the touch comes back to where it started).
+        ``"cv"``: whichever of the two has the lower leave-one-out error. Stored as
+        ``anchor_``. On the emulated touch (5 seeds x 9 folds) ``"cv"`` turns 31 successes
+        as planned into 38 (45 as executed, after the executive's contact clearance, against
+        37): the return comes back to the true start; on letters2d anchoring always
+        (``True``) makes W 5.5 % worse than the mean, so it is not the default yet.
     condition : bool, default False
         In step 3, align each demonstration with the reference plus what its initial
         condition predicts (the per-step affine fit of the current round,
@@ -183,6 +194,8 @@ class DTWLWRPlanner(Planner):
         Mean leave-one-out error (aligned time, units of the states) of every pair.
     blend_ : ndarray of shape (N,)
         Per-step shrinkage c_i of the covariance term (ones without ``blend``).
+    anchor_ : bool
+        Whether the shrinkage is anchored at eq. 11's start.
     n_iter_ : int
         Rounds of steps 2-3 performed.
     converged_ : bool
@@ -235,6 +248,7 @@ class DTWLWRPlanner(Planner):
         sign: str = "plus",
         blend: bool = True,
         condition: bool = False,
+        anchor: bool | str = False,
     ) -> None:
         self.n_steps = check_number("n_steps", n_steps, low=3, integer=True)
         self.d = check_choice("d", d, ("cv", "diameter"), low_open=True)
@@ -265,7 +279,9 @@ class DTWLWRPlanner(Planner):
             if not isinstance(value, bool):
                 raise ValueError(f"parameter {pname}: expected true or false, got {value!r}")
         self.recentre, self.strict, self.blend = recentre, strict, blend
-        self.condition = condition
+        if not (isinstance(anchor, bool) or anchor == "cv"):
+            raise ValueError(f"parameter anchor: expected true, false or 'cv', got {anchor!r}")
+        self.condition, self.anchor = condition, anchor
 
     def fit(self, demos: Sequence[Demonstration]) -> Self:
         """Time-normalise the demonstrations, tune the kernel, store what planning needs.
@@ -325,7 +341,12 @@ class DTWLWRPlanner(Planner):
         self.ic_radius_ = float(np.sqrt((self.centred_**2).sum(axis=1)).max())
         flat = self.lwr_states_.reshape(ics.shape[0], -1)
         self.mean_flat_ = flat.mean(axis=0)
-        self.slope_ = (self.gain_.T @ flat) * self.blend_flat_
+        slope = self.gain_.T @ flat  # eq. 11 minus the mean, per unit of query offset
+        self.slope_ = slope * self.blend_flat_
+        if self.anchor_:  # shrink towards the mean displacement from eq. 11's start
+            n_dims = self.lwr_states_.shape[2]
+            start = np.tile(slope[:, :n_dims], self.n_steps)
+            self.slope_ += (1.0 - self.blend_flat_) * start
         m = ics.shape[0]
         self.affine_ = np.block(
             [[self.mean_flat_, np.full(m, 1.0 / m)], [self.slope_, self.gain_.T]]
@@ -350,10 +371,11 @@ class DTWLWRPlanner(Planner):
             self.cv_d_grid_, self.cv_reg_grid_ = np.zeros(0), np.zeros(0)
             self.cv_errors_ = np.zeros((0, 0))
             self.blend_ = np.ones(self.lwr_states_.shape[1])
+            self.anchor_ = False
             return
         sign = SIGNS[self.sign]
-        cv = cross_validate(ics, self.lwr_states_, d_grid, reg_grid, sign, self.blend)
-        self.d_, self.reg_, self.blend_ = cv.d, cv.reg, cv.blend
+        cv = cross_validate(ics, self.lwr_states_, d_grid, reg_grid, sign, self.blend, self.anchor)
+        self.d_, self.reg_, self.blend_, self.anchor_ = cv.d, cv.reg, cv.blend, cv.anchor
         self.cv_d_grid_, self.cv_reg_grid_, self.cv_errors_ = cv.d_grid, cv.reg_grid, cv.errors
 
     @staticmethod
@@ -376,6 +398,7 @@ class DTWLWRPlanner(Planner):
             "cv_reg_grid": self.cv_reg_grid_.tolist(),
             "cv_errors": np.where(np.isfinite(self.cv_errors_), self.cv_errors_, -1.0).tolist(),
             "blend_start_end": [float(self.blend_[0]), float(self.blend_[-1])],
+            "anchor": bool(self.anchor_),
             "n_iter": int(self.n_iter_),
             "converged": bool(self.converged_),
             "dropped": list(self.dropped_),
@@ -397,7 +420,9 @@ class DTWLWRPlanner(Planner):
             ``plan_ms``, ``weights`` (M,) (w_j, plan = sum_j w_j xi_s^j), ``kernel`` (M,)
             (h_j of eq. 7), ``n_in_kernel``, ``d``, ``reg`` and ``duration``. With the
             per-step shrinkage c = ``blend_``, step i of the plan is
-            ``sum_j (h_j / n + c_i (w_j - h_j / n)) xi_s^j(tau_i^j)``.
+            ``sum_j (h_j / n + c_i (w_j - h_j / n)) xi_s^j(tau_i^j)``, plus with ``anchor``
+            ``(1 - c_i) sum_j (w_j - h_j / n) xi_s^j(tau_0^j)`` (the shrinkage towards the
+            mean displacement from eq. 11's start).
 
         Raises
         ------
@@ -438,8 +463,9 @@ class DTWLWRPlanner(Planner):
             pair[0] = h / n_in
             pair[1] = lwr_weights(ics, h, query, self.reg_, SIGNS[self.sign]) - pair[0]
             rows = pair @ self.lwr_states_.reshape(m, n_steps * n_dims)
-            flat = rows[1]
-            flat *= self.blend_flat_  # c_i repeated over the D columns of step i
+            flat = rows[1] * self.blend_flat_  # c_i repeated over the D columns of step i
+            if self.anchor_:  # (1 - c_i) times eq. 11's start minus the mean's start
+                flat.reshape(n_steps, n_dims)[:] += np.outer(1.0 - self.blend_, rows[1][:n_dims])
             flat += rows[0]
             weights = pair[0] + pair[1]
             duration = float(h @ self.durations_) / n_in
@@ -466,8 +492,8 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
     Registered as ``dtw_lwr_literal`` so that ``lfd eval`` reports it beside the default:
     common time step (``time_mode="common_step"``), no re-centring, no smoothing of the
     time maps or of the demonstrations, one reference for all (``condition=False``), the
-    fixed radius ``d="diameter"``, no
-    regularisation (``reg=0``: the pseudo-inverse) and no per-step shrinkage. The parameters
+    fixed radius ``d="diameter"``, no regularisation (``reg=0``: the pseudo-inverse) and no
+    per-step shrinkage (``blend=False``, ``anchor=False``). The parameters
     are those of :class:`DTWLWRPlanner`, with these defaults.
     """
 
@@ -490,6 +516,7 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
         sign: str = "plus",
         blend: bool = False,
         condition: bool = False,
+        anchor: bool | str = False,
     ) -> None:
         super().__init__(
             n_steps=n_steps,
@@ -507,4 +534,5 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
             sign=sign,
             blend=blend,
             condition=condition,
+            anchor=anchor,
         )

@@ -78,6 +78,8 @@ class CVResult:
     blend : ndarray of shape (N,)
         Per-step shrinkage c_i of the covariance term for the chosen pair (ones without
         blending).
+    anchor : bool
+        Whether the shrinkage is anchored at eq. 11's start (:func:`anchored_base`).
     """
 
     d_grid: np.ndarray
@@ -86,6 +88,7 @@ class CVResult:
     d: float
     reg: float
     blend: np.ndarray
+    anchor: bool = False
 
 
 def pairwise_distances(initial_conditions: np.ndarray) -> np.ndarray:
@@ -225,8 +228,9 @@ def blend_curves(
 
     Parameters
     ----------
-    means : ndarray of shape (M, A, N, D)
-        Kernel-weighted mean of every fold and radius.
+    means : ndarray of shape (M, A, N, D) or (M, A, B, N, D)
+        What the covariance term is shrunk towards in every fold and radius (the
+        kernel-weighted mean), or fold and pair.
     plans : ndarray of shape (M, A, B, N, D)
         Eq. 11 of every fold and pair.
     targets : ndarray of shape (M, N, D)
@@ -240,12 +244,35 @@ def blend_curves(
         argmin_c sum_j ||m_j + c (r_j - m_j) - y_j||^2 at every step, clipped to [0, 1] and
         smoothed (folds with an empty kernel left out).
     """
-    diff = np.nan_to_num(plans - means[:, :, None])
-    res = np.nan_to_num(targets[:, None, None] - means[:, :, None])
+    base = means if means.ndim == plans.ndim else means[:, :, None]
+    diff = np.nan_to_num(plans - base)
+    res = np.nan_to_num(targets[:, None, None] - base)
     num = np.einsum("jabnd,jabnd->abn", diff, res)
     den = np.einsum("jabnd,jabnd->abn", diff, diff)
     c = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
     return smooth_steps(np.clip(c, 0.0, 1.0), sigma)
+
+
+def anchored_base(means: np.ndarray, plans: np.ndarray) -> np.ndarray:
+    """The kernel-weighted mean re-anchored at eq. 11's start: ``mean_i - mean_0 + plan_0``.
+
+    Eq. 11 is linear in the states, so this is the kernel-weighted mean of the
+    displacements ``xi^j_i - xi^j_0`` added to eq. 11 of the starts: shrinking the
+    covariance term towards it keeps the start eq. 11 predicts (where the initial condition
+    says most) while later steps fall back to the mean *motion* from there, e.g. the return
+    of a touch to where it started rather than to the mean of the demonstrations' ends.
+
+    Parameters
+    ----------
+    means : ndarray of shape (..., N, D)
+    plans : ndarray of shape (..., N, D)
+        Broadcastable against ``means``.
+
+    Returns
+    -------
+    base : ndarray of the broadcast shape
+    """
+    return means - means[..., :1, :] + plans[..., :1, :]
 
 
 def cross_validate(
@@ -255,6 +282,7 @@ def cross_validate(
     reg_grid: np.ndarray,
     sign: float = 1.0,
     blend: bool = True,
+    anchor: bool | str = False,
 ) -> CVResult:
     """Leave-one-out over the training demonstrations for every (d, reg) of the grids.
 
@@ -269,6 +297,10 @@ def cross_validate(
     sign : float
     blend : bool
         Fit the per-step shrinkage of the covariance term (else ``c = 1``: eq. 11).
+    anchor : bool or "cv"
+        Shrink towards the kernel-weighted mean *displacement from the start*, added to eq.
+        11's start (:func:`anchored_base`), instead of towards the kernel-weighted mean;
+        ``"cv"``: both, and the one with the lower leave-one-out error at its chosen pair.
 
     Returns
     -------
@@ -282,17 +314,42 @@ def cross_validate(
     ]
     means = np.stack([f[0] for f in folds])  # (M, A, N, D)
     plans = np.stack([f[1] for f in folds])  # (M, A, B, N, D)
+    if not blend:
+        anchor = False
+    choices = [False, True] if anchor == "cv" else [bool(anchor)]
+    results = [_choose(means, plans, states, d_grid, reg_grid, blend, a) for a in choices]
+    return min(results, key=lambda r: float(r.errors[_index(r)]))
+
+
+def _index(result: CVResult) -> tuple[int, int]:
+    """Indices of the chosen pair of ``result`` in its grids."""
+    a = int(np.flatnonzero(result.d_grid == result.d)[0])
+    return a, int(np.flatnonzero(result.reg_grid == result.reg)[0])
+
+
+def _choose(
+    means: np.ndarray,
+    plans: np.ndarray,
+    states: np.ndarray,
+    d_grid: np.ndarray,
+    reg_grid: np.ndarray,
+    blend: bool,
+    anchor: bool,
+) -> CVResult:
+    """Blend the fold plans (anchored or not), score them and pick the pair."""
     n_steps = states.shape[1]
     if blend:
-        curves = blend_curves(means, plans, states, BLEND_SMOOTHING * (n_steps - 1))
-        plans = means[:, :, None] + curves[None, ..., None] * (plans - means[:, :, None])
+        base = anchored_base(means[:, :, None], plans) if anchor else means[:, :, None]
+        curves = blend_curves(base, plans, states, BLEND_SMOOTHING * (n_steps - 1))
+        plans = base + curves[None, ..., None] * (plans - base)
     else:
         curves = np.ones((d_grid.shape[0], reg_grid.shape[0], n_steps))
     per_fold = np.linalg.norm(plans - states[:, None, None], axis=-1).mean(axis=-1)
     per_fold = np.where(np.isnan(per_fold), np.inf, per_fold)  # (M, A, B)
     a, b = one_standard_error(per_fold)
+    errors = per_fold.mean(axis=0)
     return CVResult(
-        d_grid, reg_grid, per_fold.mean(axis=0), float(d_grid[a]), float(reg_grid[b]), curves[a, b]
+        d_grid, reg_grid, errors, float(d_grid[a]), float(reg_grid[b]), curves[a, b], anchor
     )
 
 

@@ -91,6 +91,7 @@ def test_registered_with_its_defaults() -> None:
         "sign": "plus",
         "blend": True,
         "condition": False,
+        "anchor": False,
     }
 
 

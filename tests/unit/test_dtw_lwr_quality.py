@@ -160,16 +160,19 @@ def test_kernel_precision_is_the_regularised_inverse() -> None:
     np.testing.assert_array_equal(kernel_precision(np.zeros((2, 2)), 0.1), 0.0)
 
 
+@pytest.mark.parametrize("anchor", [True, False])
 @pytest.mark.parametrize("d", ["diameter", 0.015])
-def test_the_plan_is_eq_11_shrunk_per_step(d: float | str) -> None:
+def test_the_plan_is_eq_11_shrunk_per_step(d: float | str, anchor: bool) -> None:
     demos = make_linear_demos(n_demos=8, seed=2)
-    planner = DTWLWRPlanner(n_steps=90, d=d, reg=1e-3).fit(demos)
+    planner = DTWLWRPlanner(n_steps=90, d=d, reg=1e-3, anchor=anchor).fit(demos)
     for query in (demos[0].initial_condition + 0.002, planner.initial_conditions_.mean(axis=0)):
         traj = planner.plan(query)
         h = box_kernel(planner.initial_conditions_, query, planner.d_)
         w = lwr_weights(planner.initial_conditions_, h, query, planner.reg_)
         mean = np.einsum("j,jnd->nd", h / h.sum(), planner.lwr_states_)
         eq11 = np.einsum("j,jnd->nd", w, planner.lwr_states_)
+        if anchor:  # towards the mean displacement from eq. 11's start
+            mean = mean - mean[0] + eq11[0]
         expected = mean + planner.blend_[:, None] * (eq11 - mean)
         np.testing.assert_allclose(traj.states, expected, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(traj.diagnostics["weights"], w, rtol=1e-10, atol=1e-12)

@@ -22,6 +22,6 @@ def test_eval_seeds_runs_and_the_blind_mean_cannot_touch(tmp_path, capsys):
     assert set(result) == {"nearest", "mean", "affine_residual"}
     # The mean of the others ignores the initial condition: over +-4 cm it never reaches the
     # left tip within a millimetre, and its error is the spread of the demonstrations.
-    assert result["mean"]["successes"] == [0]
+    assert result["mean"]["successes"] == [0] and result["mean"]["executed_successes"] == [0]
     assert result["mean"]["mean_error"][0] > 0.01
     assert result["affine_residual"][0]["global_mean"] > result["affine_residual"][0]["tremor"]

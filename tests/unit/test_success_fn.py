@@ -18,7 +18,8 @@ def held_out():
 
 def as_plan(demo, n: int = 200, shift=(0.0, 0.0, 0.0)) -> Trajectory:
     """The demonstration itself as a plan, both arms moved by ``shift`` (m)."""
-    states = time_normalise(demo.t, demo.states, n) + np.tile(shift, 2)
+    states = time_normalise(demo.t, demo.states, n)
+    states = states + np.tile(shift, states.shape[1] // 3)
     return Trajectory(np.linspace(0.0, demo.duration, n), states)
 
 
@@ -35,3 +36,40 @@ def test_a_loop_around_the_plans_own_left_arm_but_not_the_true_one_fails(held_ou
     # ... but the true left shaft (the recorded one) is 3 cm away from it: no double loop.
     result = task_success_fn("looping_two_arms")(plan, held_out)
     assert not result["success"] and abs(result["turns"]) < 1.75
+
+
+@pytest.fixture(scope="module")
+def touch():
+    return generate_demonstrations("touch_and_return", n_demos=3, seed=0)[0]
+
+
+def pushed(demo, by: float) -> Trajectory:
+    """The touch as a plan, its samples near the contact moved ``by`` (m) away from the
+    left tip (negative: into the left instrument)."""
+    plan = as_plan(demo)
+    left = demo.states[0] + demo.initial_condition
+    rel = plan.states - left
+    dist = np.linalg.norm(rel, axis=1, keepdims=True)
+    near = dist[:, 0] < dist.min() + 0.003
+    states = plan.states.copy()
+    states[near] += by * rel[near] / dist[near]
+    return Trajectory(plan.times, states)
+
+
+def test_a_penetrating_touch_fails_as_planned_and_passes_once_kept_clear(touch):
+    planned, executed = (
+        task_success_fn("touch_and_return", 0.006, clearance) for clearance in (None, 0.0004)
+    )
+    assert planned(as_plan(touch), touch)["success"]
+    deep = pushed(touch, -0.001)  # 0.5 mm into the left instrument
+    result = planned(deep, touch)
+    assert not result["success"] and result["penetration"] > 4e-4
+    kept = executed(deep, touch)  # as the executive sends it: kept 0.4 mm from contact
+    assert kept["success"] and kept["penetration"] == 0.0 and kept["touch_gap"] <= 1e-3
+
+
+def test_a_missed_touch_fails_as_planned_and_as_executed(touch):
+    missed = pushed(touch, 0.002)  # 2.5 mm short of contact
+    for clearance in (None, 0.0004):
+        result = task_success_fn("touch_and_return", 0.006, clearance)(missed, touch)
+        assert not result["success"] and result["touch_gap"] > 1e-3
