@@ -152,8 +152,10 @@ class DTWLWRPlanner(Planner):
         ``"cv"``: whichever of the two has the lower leave-one-out error. Stored as
         ``anchor_``. On the emulated touch (5 seeds x 9 folds) ``"cv"`` turns 31 successes
         as planned into 38 (45 as executed, after the executive's contact clearance, against
-        37): the return comes back to the true start; on letters2d anchoring always
-        (``True``) makes W 5.5 % worse than the mean, so it is not the default yet.
+        37): the return comes back to the true start. On letters2d ``"cv"`` keeps the
+        benchmark's figures (median 0.451 against 0.449, worst letter F 3.6 % above the
+        mean; ``True``: W 5.5 %) but the plan's start moves off the given start point (C:
+        1.1 % of the span on one fold, against < 0.5 %), so it is not the default yet.
     condition : bool, default False
         In step 3, align each demonstration with the reference plus what its initial
         condition predicts (the per-step affine fit of the current round,
