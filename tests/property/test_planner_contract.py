@@ -98,4 +98,7 @@ def test_fit_on_any_demos_succeeds_or_raises_planning_error(
     except PlanningError as exc:
         assert str(exc)  # a method may reject a set it cannot handle, with a message
         return
-    _check(planner.plan(demos[0].initial_condition), demos[0].n_dims, params)
+    # A planner that drops demonstrations it cannot align (dtw_lwr's common_step) may have
+    # dropped demos[0], whose condition can then lie outside its kernel: plan from one kept.
+    first = demos[int(getattr(planner, "kept_", [0])[0])]
+    _check(planner.plan(first.initial_condition), first.n_dims, params)
