@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from typing import Any, ClassVar, Self
@@ -143,6 +144,26 @@ class DTWLWRPlanner(Planner):
         by leave-one-out over the training demonstrations (:mod:`.tuning`): the plan is
         ``mean_i + c_i (eq11_i - mean_i)``, so the initial condition weighs where it predicts
         the motion (the start) and not where it only adds noise. False: eq. 11 at every step.
+    anchor : bool or "cv", default False
+        With ``blend``, shrink the covariance term towards the kernel-weighted mean of the
+        demonstrations' displacements from their starts, added to eq. 11's start
+        (:func:`.tuning.anchored_base`), instead of towards the kernel-weighted mean: the
+        start stays where the initial condition puts it and the rest of the motion falls
+        back to the mean motion from there (the touch comes back to where it started).
+        ``"cv"``: whichever of the two has the lower leave-one-out error. Stored as
+        ``anchor_``. On the emulated touch (5 seeds x 9 folds) ``"cv"`` turns 31 successes
+        as planned into 38 (45 as executed, after the executive's contact clearance, against
+        37): the return comes back to the true start. On letters2d ``"cv"`` keeps the
+        benchmark's figures (median 0.451 against 0.449, worst letter F 3.6 % above the
+        mean; ``True``: W 5.5 %) but the plan's start moves off the given start point (C:
+        1.1 % of the span on one fold, against < 0.5 %), so it is not the default yet.
+    condition : bool, default False
+        In step 3, align each demonstration with the reference plus what its initial
+        condition predicts (the per-step affine fit of the current round,
+        :func:`.alignment.conditioned_offsets`), so that paths offset by their initial
+        condition are aligned by their shape, not by their offset. False: one reference for
+        all, the printed Algorithm 1 (on the emulated touch it turns 31 of 45 leave-one-out
+        successes over 5 seeds into 33; not the default until letters2d is re-checked).
 
     Attributes
     ----------
@@ -176,6 +197,8 @@ class DTWLWRPlanner(Planner):
         Mean leave-one-out error (aligned time, units of the states) of every pair.
     blend_ : ndarray of shape (N,)
         Per-step shrinkage c_i of the covariance term (ones without ``blend``).
+    anchor_ : bool
+        Whether the shrinkage is anchored at eq. 11's start.
     n_iter_ : int
         Rounds of steps 2-3 performed.
     converged_ : bool
@@ -196,8 +219,13 @@ class DTWLWRPlanner(Planner):
     mean_flat_, slope_ : ndarray of shape (N * D,) and (K, N * D)
         For that kernel the plan is affine in the query: ``mean_flat_ + (query - mu_ini_)
         @ slope_`` (the shrunk eq. 11, flattened), computed once at ``fit``.
+    affine_ : ndarray of shape (1 + K, N * D + M)
+        ``[[mean_flat_, 1 / M], [slope_, gain_.T]]``: for that kernel ``[1, query - mu_ini_]
+        @ affine_`` is the flattened plan followed by its weights (one matrix product).
     duration_all_ : float
         Mean duration of the demonstrations (the plan's duration for that kernel).
+    ones_ : ndarray of shape (M,)
+        Ones: a copy is the kernel h of that kernel.
     phase_ : ndarray of shape (N,)
         linspace(0, 1, N): the plan's times are ``phase_ * duration``.
     blend_flat_ : ndarray of shape (N * D,)
@@ -254,6 +282,8 @@ class DTWLWRPlanner(Planner):
         strict: bool = False,
         sign: str = "plus",
         blend: bool = True,
+        condition: bool = False,
+        anchor: bool | str = False,
     ) -> None:
         self.n_steps = check_number("n_steps", n_steps, low=3, high=MAX_STEPS, integer=True)
         self.d = check_choice("d", d, ("cv", "diameter"), low_open=True)
@@ -275,10 +305,18 @@ class DTWLWRPlanner(Planner):
                 )
         self.metric, self.time_mode, self.sign = metric, time_mode, sign
         self.demo_bandwidth = check_number("demo_bandwidth", demo_bandwidth, low=0.0)
-        for pname, value in (("recentre", recentre), ("strict", strict), ("blend", blend)):
+        for pname, value in (
+            ("recentre", recentre),
+            ("strict", strict),
+            ("blend", blend),
+            ("condition", condition),
+        ):
             if not isinstance(value, bool):
                 raise ValueError(f"parameter {pname}: expected true or false, got {value!r}")
         self.recentre, self.strict, self.blend = recentre, strict, blend
+        if not (isinstance(anchor, bool) or anchor == "cv"):
+            raise ValueError(f"parameter anchor: expected true, false or 'cv', got {anchor!r}")
+        self.condition, self.anchor = condition, anchor
 
     def fit(self, demos: Sequence[Demonstration]) -> Self:
         """Time-normalise the demonstrations, tune the kernel, store what planning needs.
@@ -310,6 +348,7 @@ class DTWLWRPlanner(Planner):
             time_mode=self.time_mode,
             recentre_maps=self.recentre,
             strict=self.strict,
+            condition=self.condition,
         )
         kept = [demos[j] for j in result.kept]
         ics = np.stack([demo.initial_condition for demo in kept])
@@ -337,8 +376,18 @@ class DTWLWRPlanner(Planner):
         self.ic_radius_ = float(np.sqrt((self.centred_**2).sum(axis=1)).max())
         flat = self.lwr_states_.reshape(ics.shape[0], -1)
         self.mean_flat_ = flat.mean(axis=0)
-        self.slope_ = (self.gain_.T @ flat) * self.blend_flat_
+        slope = self.gain_.T @ flat  # eq. 11 minus the mean, per unit of query offset
+        self.slope_ = slope * self.blend_flat_
+        if self.anchor_:  # shrink towards the mean displacement from eq. 11's start
+            n_dims = self.lwr_states_.shape[2]
+            start = np.tile(slope[:, :n_dims], self.n_steps)
+            self.slope_ += (1.0 - self.blend_flat_) * start
+        m = ics.shape[0]
+        self.affine_ = np.block(
+            [[self.mean_flat_, np.full(m, 1.0 / m)], [self.slope_, self.gain_.T]]
+        )
         self.duration_all_ = float(self.durations_.mean())
+        self.ones_ = np.ones(m)
         return self
 
     def _tune(self, ics: np.ndarray) -> None:
@@ -357,20 +406,18 @@ class DTWLWRPlanner(Planner):
             self.cv_d_grid_, self.cv_reg_grid_ = np.zeros(0), np.zeros(0)
             self.cv_errors_ = np.zeros((0, 0))
             self.blend_ = np.ones(self.lwr_states_.shape[1])
+            self.anchor_ = False
             return
         sign = SIGNS[self.sign]
-        cv = cross_validate(ics, self.lwr_states_, d_grid, reg_grid, sign, self.blend)
-        self.d_, self.reg_, self.blend_ = cv.d, cv.reg, cv.blend
+        cv = cross_validate(ics, self.lwr_states_, d_grid, reg_grid, sign, self.blend, self.anchor)
+        self.d_, self.reg_, self.blend_, self.anchor_ = cv.d, cv.reg, cv.blend, cv.anchor
         self.cv_d_grid_, self.cv_reg_grid_, self.cv_errors_ = cv.d_grid, cv.reg_grid, cv.errors
 
-    def _all_in_kernel(
-        self, ics: np.ndarray, query: np.ndarray, offset: np.ndarray, d: float
-    ) -> bool:
-        """Whether every demonstration lies within ``d`` of the query: first the cheap
-        sufficient test ||q - mu_ini|| + max_j ||xi_ini^j - mu_ini|| <= d (triangle
-        inequality), else the distances themselves."""
-        if float(np.sqrt(offset @ offset)) + float(self.ic_radius_) <= d:
-            return True
+    @staticmethod
+    def _all_in_kernel(ics: np.ndarray, query: np.ndarray, d: float) -> bool:
+        """Whether every demonstration lies within ``d`` of the query (``plan`` first tries
+        the cheap sufficient test ||q - mu_ini|| + max_j ||xi_ini^j - mu_ini|| <= d, by the
+        triangle inequality)."""
         diff = ics - query
         return bool(((diff * diff).sum(axis=1) <= d * d).all())
 
@@ -386,6 +433,7 @@ class DTWLWRPlanner(Planner):
             "cv_reg_grid": self.cv_reg_grid_.tolist(),
             "cv_errors": np.where(np.isfinite(self.cv_errors_), self.cv_errors_, -1.0).tolist(),
             "blend_start_end": [float(self.blend_[0]), float(self.blend_[-1])],
+            "anchor": bool(self.anchor_),
             "n_iter": int(self.n_iter_),
             "converged": bool(self.converged_),
             "dropped": list(self.dropped_),
@@ -407,7 +455,9 @@ class DTWLWRPlanner(Planner):
             ``plan_ms``, ``weights`` (M,) (w_j, plan = sum_j w_j xi_s^j), ``kernel`` (M,)
             (h_j of eq. 7), ``n_in_kernel``, ``d``, ``reg`` and ``duration``. With the
             per-step shrinkage c = ``blend_``, step i of the plan is
-            ``sum_j (h_j / n + c_i (w_j - h_j / n)) xi_s^j(tau_i^j)``.
+            ``sum_j (h_j / n + c_i (w_j - h_j / n)) xi_s^j(tau_i^j)``, plus with ``anchor``
+            ``(1 - c_i) sum_j (w_j - h_j / n) xi_s^j(tau_0^j)`` (the shrinkage towards the
+            mean displacement from eq. 11's start).
 
         Raises
         ------
@@ -423,43 +473,51 @@ class DTWLWRPlanner(Planner):
         except AttributeError:
             self.check_fitted()  # raises NotFittedError
             raise
-        query = self.check_query(initial_condition, ics.shape[1])
-        d, sign = float(self.d_), SIGNS[self.sign]
-        m = ics.shape[0]
-        offset = query - self.mu_ini_
-        lwr_states = self.lwr_states_
-        n_steps, n_dims = lwr_states.shape[1], lwr_states.shape[2]
-        if self._all_in_kernel(ics, query, offset, d):  # the kernel fixed at fit: affine in q
-            h, n_in = np.ones(m), m
-            flat = offset @ self.slope_
-            flat += self.mean_flat_
-            weights = self.gain_ @ offset
-            weights += 1.0 / m
-            duration = float(self.duration_all_)
+        m, k = ics.shape
+        query = initial_condition
+        if not (type(query) is np.ndarray and query.dtype == np.float64 and query.shape == (k,)):
+            query = self.check_query(query, k)
+        d = self.d_
+        n_steps, n_dims = self.lwr_states_.shape[1], self.lwr_states_.shape[2]
+        row = np.empty(k + 1)
+        row[0] = 1.0
+        offset = np.subtract(query, self.mu_ini_, out=row[1:])  # plan never writes to query
+        square = float(offset @ offset)
+        if not math.isfinite(square):  # NaN/inf in the query (check_query names it)
+            query = self.check_query(query, k)
+        if math.sqrt(square) + self.ic_radius_ <= d or self._all_in_kernel(ics, query, d):
+            # the kernel fixed at fit: the plan is affine in the query
+            h, n_in = self.ones_.copy(), m
+            out = row @ self.affine_
+            flat, weights = out[: n_steps * n_dims], out[n_steps * n_dims :]
+            duration = self.duration_all_
         else:
             h = box_kernel(ics, query, d)
             n_in = int(h.sum())
             pair = np.empty((2, m))  # the kernel-weighted mean, and eq. 11 minus it
             pair[0] = h / n_in
-            pair[1] = lwr_weights(ics, h, query, float(self.reg_), sign) - pair[0]
-            rows = pair @ lwr_states.reshape(m, n_steps * n_dims)
-            flat = rows[1]
-            flat *= self.blend_flat_  # c_i repeated over the D columns of step i
+            pair[1] = lwr_weights(ics, h, query, self.reg_, SIGNS[self.sign]) - pair[0]
+            rows = pair @ self.lwr_states_.reshape(m, n_steps * n_dims)
+            flat = rows[1] * self.blend_flat_  # c_i repeated over the D columns of step i
+            if self.anchor_:  # (1 - c_i) times eq. 11's start minus the mean's start
+                flat.reshape(n_steps, n_dims)[:] += np.outer(1.0 - self.blend_, rows[1][:n_dims])
             flat += rows[0]
             weights = pair[0] + pair[1]
             duration = float(h @ self.durations_) / n_in
-        states = flat.reshape(n_steps, n_dims)
+        times = self.phase_ * duration
         diagnostics = {
             "weights": weights,
             "kernel": h,
             "n_in_kernel": n_in,
             "d": d,
-            "reg": float(self.reg_),
+            "reg": self.reg_,
             "duration": duration,
         }
-        times = self.phase_ * duration
+        states = flat.reshape(n_steps, n_dims)
         diagnostics["plan_ms"] = (time.perf_counter() - start) * 1e3
-        return Trajectory(times=times, states=states, diagnostics=diagnostics)
+        # Valid by construction: float64, N rows each, times increasing (duration > 0) and
+        # the states an affine map of finite arrays at a finite query.
+        return Trajectory.trusted(times, states, diagnostics)
 
 
 class LiteralDTWLWRPlanner(DTWLWRPlanner):
@@ -468,8 +526,9 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
 
     Registered as ``dtw_lwr_literal`` so that ``lfd eval`` reports it beside the default:
     common time step (``time_mode="common_step"``), no re-centring, no smoothing of the
-    time maps or of the demonstrations, the fixed radius ``d="diameter"``, no
-    regularisation (``reg=0``: the pseudo-inverse) and no per-step shrinkage. The parameters
+    time maps or of the demonstrations, one reference for all (``condition=False``), the
+    fixed radius ``d="diameter"``, no regularisation (``reg=0``: the pseudo-inverse) and no
+    per-step shrinkage (``blend=False``, ``anchor=False``). The parameters
     are those of :class:`DTWLWRPlanner`, with these defaults.
     """
 
@@ -491,6 +550,8 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
         strict: bool = False,
         sign: str = "plus",
         blend: bool = False,
+        condition: bool = False,
+        anchor: bool | str = False,
     ) -> None:
         super().__init__(
             n_steps=n_steps,
@@ -507,4 +568,6 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
             strict=strict,
             sign=sign,
             blend=blend,
+            condition=condition,
+            anchor=anchor,
         )
