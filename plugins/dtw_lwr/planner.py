@@ -264,6 +264,9 @@ class DTWLWRPlanner(Planner):
         "mean_flat_": "float[n_steps*D]",
         "slope_": "float[K,n_steps*D]",
         "duration_all_": "float",
+        "affine_": "float[1+K,n_steps*D+M]",
+        "ones_": "float[M]",
+        "anchor_": "bool",
     }
 
     def __init__(

@@ -21,9 +21,9 @@ Grammar of one entry:
   ``NAME`` to the value (``n_dims_`` is the ``D`` of the arrays).
 - ``list[float]``, ``list[int]``, ``list[str]``: a JSON list of scalars.
 
-A dimension is an integer, ``*`` (any length), a name or a product ``NAME*NAME`` /
-``2*NAME``. A name that is a parameter of the planner (``n_steps``) is that parameter's
-value; any other name is bound by its first use and must agree everywhere else, so a model
+A dimension is an integer, ``*`` (any length), a name, a product ``NAME*NAME`` /
+``2*NAME``, or a sum of those (``1+K``, ``n_steps*D+M``). A name that is a parameter of the
+planner (``n_steps``) is that parameter's value; any other name is bound by its first use and must agree everywhere else, so a model
 whose states are 5 wide but whose initial conditions, flattened slopes or ``n_dims_`` say 3
 is refused. :func:`check_state` raises :class:`StateSpecError` naming the attribute.
 """
@@ -44,7 +44,8 @@ _ARRAY_RE = re.compile(r"^(float|int|bool)\[([^\[\]]*)\]$")
 _ARRAYS_RE = re.compile(r"^arrays\[(.*)\]$")
 _SCALAR_RE = re.compile(r"^(float|int|bool|str)(?:=([A-Za-z_][A-Za-z0-9_]*))?$")
 _LIST_RE = re.compile(r"^list\[(float|int|str)\]$")
-_DIM_RE = re.compile(r"^(\*|[0-9]+|[A-Za-z_][A-Za-z0-9_]*(?:\*[A-Za-z0-9_]+)*|[0-9]+\*.+)$")
+_TERM = r"(?:[0-9]+|[A-Za-z_][A-Za-z0-9_]*)(?:\*(?:[0-9]+|[A-Za-z_][A-Za-z0-9_]*))*"
+_DIM_RE = re.compile(rf"^(\*|{_TERM}(?:\+{_TERM})*)$")
 _DTYPE_KINDS = {"float": "f", "int": "i", "bool": "b"}
 
 
@@ -128,21 +129,25 @@ class _Dims:
             if dim.isdigit():
                 if int(dim) != length:
                     raise StateSpecError(f"{where}: shape {shape}, expected {dim} for [{dim}]")
-            elif "*" in dim:
+            elif "*" in dim or "+" in dim:
                 self.products.append((where, dim, length))
             else:
                 self.bind(where, dim, length)
 
     def check_products(self) -> None:
-        for where, product, length in self.products:
-            factors = product.split("*")
-            values = [int(f) if f.isdigit() else self.bound.get(f) for f in factors]
-            if any(v is None for v in values):
-                unbound = [f for f, v in zip(factors, values, strict=True) if v is None]
-                raise StateSpecError(f"{where}: dimension {product}: {unbound} never bound")
-            if math.prod(values) != length:  # type: ignore[arg-type]
-                shown = " * ".join(f"{f}={v}" for f, v in zip(factors, values, strict=True))
-                raise StateSpecError(f"{where}: length {length}, expected {product} ({shown})")
+        for where, expression, length in self.products:
+            factors = [f for term in expression.split("+") for f in term.split("*")]
+            values = {f: int(f) if f.isdigit() else self.bound.get(f) for f in factors}
+            unbound = [f for f, v in values.items() if v is None]
+            if unbound:
+                raise StateSpecError(f"{where}: dimension {expression}: {unbound} never bound")
+            total = sum(
+                math.prod(values[f] for f in term.split("*"))  # type: ignore[misc]
+                for term in expression.split("+")
+            )
+            if total != length:
+                shown = ", ".join(f"{f}={v}" for f, v in values.items() if not f.isdigit())
+                raise StateSpecError(f"{where}: length {length}, expected {expression} ({shown})")
 
 
 def _check_array(where: str, spec: Spec, value: Any, dims: _Dims) -> None:

@@ -132,8 +132,12 @@ def test_spec_grammar_and_products() -> None:
     spec = {"a_": "float[N,D]", "b_": "float[N*D]", "c_": "list[str]"}
     ok = {"a_": np.zeros((2, 3)), "b_": np.zeros(6), "c_": ["x"]}
     check_state("m", spec, ok, {})
-    with pytest.raises(StateSpecError, match=r"b_: length 5, expected N\*D \(N=2 \* D=3\)"):
+    with pytest.raises(StateSpecError, match=r"b_: length 5, expected N\*D \(N=2, D=3\)"):
         check_state("m", spec, {**ok, "b_": np.zeros(5)}, {})
+    summed = {"a_": "float[N,D]", "s_": "float[1+N,N*D+2]"}  # sums of products
+    check_state("m", summed, {"a_": np.zeros((2, 3)), "s_": np.zeros((3, 8))}, {})
+    with pytest.raises(StateSpecError, match=r"s_: length 7, expected N\*D\+2 \(N=2, D=3\)"):
+        check_state("m", summed, {"a_": np.zeros((2, 3)), "s_": np.zeros((3, 7))}, {})
     with pytest.raises(StateSpecError, match="c_: expected a list of str"):
         check_state("m", spec, {**ok, "c_": [1]}, {})
     with pytest.raises(StateSpecError, match="a_: N = 2, but the parameter N is 4"):
