@@ -25,7 +25,8 @@ A dimension is an integer, ``*`` (any length), a name, a product ``NAME*NAME`` /
 ``2*NAME``, or a sum of those (``1+K``, ``n_steps*D+M``). A name that is a parameter of the
 planner (``n_steps``) is that parameter's value; any other name is bound by its first use and
 must agree everywhere else, so a model whose states are 5 wide but whose initial conditions,
-flattened slopes or ``n_dims_`` say 3 is refused. :func:`check_state` raises :class:`StateSpecError` naming the attribute.
+flattened slopes or ``n_dims_`` say 3 is refused. :func:`check_state` raises
+:class:`StateSpecError` naming the attribute.
 """
 
 from __future__ import annotations
