@@ -130,7 +130,7 @@ class ExecutiveParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     contact_clearance: Annotated[
         float,
         Meta(ge=0.0, le=0.001, description="distance from contact the plan is kept at (m)"),
-    ] = 0.0004
+    ] = 0.0008
     placement_tolerance: Annotated[
         float, Meta(ge=1e-6, description="measured tips within this of the start (m)")
     ] = 0.002

@@ -29,7 +29,7 @@ from sim.evaluation import task_success_fn
 from sim.tasks import TASKS, affine_residual, generate_demonstrations, return_tolerance
 
 N_STEPS = 200
-CONTACT_CLEARANCE = 0.0004
+CONTACT_CLEARANCE = 0.0008
 """The executive's default ``contact_clearance`` (m): "as executed" judges each plan after
 :func:`sim.execution.keep_clearance`, as the executive sends it to the slave."""
 
