@@ -41,7 +41,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_two_files_each_from_its_own_initial_condition(recorded: Path) -> None:
     names = sorted(f.name for f in recorded.glob("*.mcap"))
     # demo_00N-1.mcap: recorded again after an incomplete first attempt (a loaded machine)
-    assert names[0] == "demo_000.mcap" and "demo_001.mcap" in names, names
+    assert "demo_000.mcap" in names and "demo_001.mcap" in names, names
     assert all(re.fullmatch(r"demo_00[01](-\d)?\.mcap", n) for n in names), names
     proc = run_lfd("inspect", "--json", str(recorded), timeout=60)  # a fresh process reads them
     assert proc.returncode == 0, proc.stderr
