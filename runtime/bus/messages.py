@@ -817,6 +817,11 @@ class Stats(Message, kw_only=True):
     tick_p50_ns, tick_p99_ns, tick_max_ns : int
         Duration of the loop's tick (its body: from the tick's start until the loop waits
         again), in nanoseconds; a tick longer than the period makes the next one overrun.
+    lateness_p999_ns, jitter_p999_ns : int
+        99.9th percentiles of the lateness and of the period jitter, in nanoseconds.
+    miss_run_max : int
+        Longest run of consecutive missed deadlines (overrun ticks, each with the ticks it
+        skipped).
     counters : dict of str to int
         Other counts (``received``, ``rejected.wrong_type``, ...).
     gauges : dict of str to float
@@ -840,6 +845,9 @@ class Stats(Message, kw_only=True):
     tick_p50_ns: Int64 = 0
     tick_p99_ns: Int64 = 0
     tick_max_ns: Int64 = 0
+    lateness_p999_ns: Int64 = 0
+    jitter_p999_ns: Int64 = 0
+    miss_run_max: Count = 0
     counters: dict[Key, Int64] = {}
     gauges: dict[Key, Float] = {}
 
@@ -879,6 +887,9 @@ class Stats(Message, kw_only=True):
                 "tick_p50_ns": getattr(snapshot, "tick_p50_ns", 0),
                 "tick_p99_ns": getattr(snapshot, "tick_p99_ns", 0),
                 "tick_max_ns": getattr(snapshot, "tick_max_ns", 0),
+                "lateness_p999_ns": getattr(snapshot, "lateness_p999_ns", 0),
+                "jitter_p999_ns": getattr(snapshot, "jitter_p999_ns", 0),
+                "miss_run_max": getattr(snapshot, "miss_run_max", 0),
             }
         return cls(seq=seq, node=node, counters=c, gauges=g, **loop)
 

@@ -575,6 +575,11 @@ class LoopStatsSnapshot:
     wall_s: float
     timer_slack_ns: int | None
     rt_priority: int | None
+    lateness_p999_ns: int = 0
+    jitter_p999_ns: int = 0
+    miss_run_max: int = 0
+    """Longest run of consecutive missed deadlines: overrun ticks, each with the ticks it
+    skipped (a stall of 50 periods followed by an overrun tick is a run of 51)."""
 
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict (for a stats key or a log line)."""
@@ -893,6 +898,8 @@ class FixedRateLoop:
 
     def _record_tick(self, lateness: int, dt: int, overrun: bool, skipped: int) -> None:
         self._ticks += 1
+        self._miss_run = self._miss_run + 1 + skipped if overrun else 0
+        self._miss_run_max = max(self._miss_run_max, self._miss_run)
         self._lateness.add(lateness)
         if dt > 0:
             self._jitter.add(abs(dt - round(self.period_ns)))
@@ -908,6 +915,7 @@ class FixedRateLoop:
         self._overruns = 0
         self._skipped = 0
         self._late_over_1ms = 0
+        self._miss_run = self._miss_run_max = 0
         self._spin_ns = 0
         self._triggered = 0
         self._lateness.reset()
@@ -947,6 +955,9 @@ class FixedRateLoop:
             tick_p99_ns=dur.percentile(0.99),
             tick_max_ns=dur.max_value or 0,
             triggered=self._triggered,
+            lateness_p999_ns=lat.percentile(0.999),
+            jitter_p999_ns=jit.percentile(0.999),
+            miss_run_max=self._miss_run_max,
             spin_margin_ns=self.spin_margin_ns,
             spin_fraction=self._spin_ns / wall_ns if wall_ns > 0 else 0.0,
             cpu_fraction=cpu_ns / wall_ns if wall_ns > 0 else 0.0,

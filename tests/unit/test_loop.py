@@ -338,6 +338,45 @@ def test_stats_percentiles_and_late_count_from_known_lateness() -> None:
     assert stats.jitter_p50_ns < 1 * US
 
 
+def test_longest_run_of_missed_deadlines_and_p999() -> None:
+    clock = ManualClock(read_cost_ns=1_000)
+    loop = make_loop(clock=clock, spin_us=0)
+    loop.wait()
+    for _ in range(3):  # three slow bodies in a row: three overrun ticks, none skipped
+        clock.advance(1_300 * US)
+        loop.wait()
+    for _ in range(20):  # back on time (the catch-up waits)
+        loop.wait()
+    assert loop.stats().miss_run_max == 3
+    clock.advance(5_500 * MS // 1_000)  # a 5.5 ms stall: one overrun tick that skips 4
+    tick = loop.wait()
+    assert tick.overrun and tick.skipped == 4
+    loop.wait()
+    stats = loop.stats()
+    assert stats.miss_run_max == 5
+    assert stats.lateness_max_ns >= stats.lateness_p999_ns >= stats.lateness_p99_ns
+    assert stats.jitter_max_ns >= stats.jitter_p999_ns >= stats.jitter_p99_ns
+    loop.reset_stats()
+    assert loop.stats().miss_run_max == 0
+
+
+def test_p999_sees_one_tick_in_a_thousand() -> None:
+    count = {"n": 0}
+
+    def oversleep(_asked: int) -> int:  # every 500th tick 400 us late, the others 10 us
+        count["n"] += 1
+        return 400 * US if count["n"] % 500 == 0 else 10 * US
+
+    clock = ManualClock(read_cost_ns=100, oversleep_ns=oversleep)
+    loop = make_loop(rate_hz=500.0, clock=clock, spin_us=0)
+    for _ in range(5_000):
+        loop.wait()
+    stats = loop.stats()
+    assert stats.lateness_p99_ns == pytest.approx(10 * US, rel=0.03)
+    assert stats.lateness_p999_ns == pytest.approx(400 * US, rel=0.03)
+    assert stats.miss_run_max == 0
+
+
 def test_reset_stats_keeps_the_schedule() -> None:
     clock = ManualClock(read_cost_ns=1_000)
     loop = make_loop(clock=clock)

@@ -426,8 +426,27 @@ def test_stats_from_loop_snapshot() -> None:
     assert (stats.rate_hz, stats.ticks, stats.overruns) == (500.0, snap.ticks, snap.overruns)
     assert stats.counters == {"rx": 2, "loop.triggered": 0} and "cpu_fraction" in stats.gauges
     assert decode(encode(stats), Stats) == stats
+    assert (stats.lateness_p999_ns, stats.jitter_p999_ns, stats.miss_run_max) == (
+        snap.lateness_p999_ns,
+        snap.jitter_p999_ns,
+        snap.miss_run_max,
+    )
     empty = Stats.from_loop("rec", None)
     assert (empty.rate_hz, empty.ticks) == (0.0, 0)
+
+
+def test_stats_without_the_newer_loop_fields_decode_with_zeros() -> None:
+    old = {
+        "v": SCHEMA_VERSION,
+        "kind": "stats",
+        "seq": 1,
+        "stamp_ns": 5,
+        "node": "slave",
+        "ticks": 7,
+    }
+    stats = decode(msgpack.packb(old), Stats)
+    assert stats.ticks == 7
+    assert (stats.lateness_p999_ns, stats.jitter_p999_ns, stats.miss_run_max) == (0, 0, 0)
 
 
 # -- RejectCounter ----------------------------------------------------------------------------
