@@ -21,6 +21,11 @@ then stops the launch with SIGINT (as Ctrl-C does) and reads everything back. It
 - resident memory (``VmRSS`` of ``/proc/PID/status``) of every node process (pids from the
   launcher's ``NODE.pid`` files) when all are up and at the end, and the growth.
 
+If the launch ends before ``--seconds`` (a node failed: e.g. the slave's watchdog on a loaded
+machine, after which the master gives up), the soak stops there and reports what it measured,
+with ``ended_early`` (why) and the ``faults`` seen on ``{prefix}/fault/**``; exit code 1 (also
+when a figure is missing), else 0.
+
 Usage::
 
     .venv/bin/python tools/bench_soak.py --json out/bench_soak.json          # 10 minutes
@@ -449,7 +454,7 @@ def main(argv: list[str] | None = None) -> int:
     ok = all(r["stats"] for r in data["loops"].values()) and None not in (
         v for m in data["memory"].values() for v in m.values()
     )
-    return 0 if ok else 1
+    return 0 if ok and data["ended_early"] is None else 1
 
 
 if __name__ == "__main__":

@@ -45,8 +45,10 @@ def run_soak(tmp_path: Path, seconds: float, timeout: float) -> tuple[dict, str]
          "--json", str(out)],
         capture_output=True, text=True, timeout=timeout,
     )  # fmt: skip
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return json.loads(out.read_text()), proc.stdout
+    assert out.exists(), proc.stdout + proc.stderr
+    report = json.loads(out.read_text())
+    assert proc.returncode == (0 if report["ended_early"] is None else 1), proc.stderr
+    return report, proc.stdout
 
 
 def check_report(report: dict) -> None:
