@@ -1057,11 +1057,23 @@ def encode(msg: Message) -> bytes:
     return _ENCODER.encode(msg)
 
 
+_DECODER_LOCK = threading.Lock()
+
+
 def _decoder(cls: type[Message]) -> tuple[Callable[[Any], Any], type[Message]]:
+    """The cached typed decoder of ``cls``. Every registered kind's is built when this module
+    is imported (see the end of the module), because building a msgspec Decoder while another
+    thread decodes is not safe: two Zenoh callback threads of one node, one building the first
+    SlaveState decoder while the other decoded, crashed nodes with SIGSEGV (interpolator,
+    master, slave, executive; seen in faulthandler stacks on 2026-12-16). A class registered
+    later is built under a lock."""
     entry = _DECODERS.get(cls)
     if entry is None:
-        entry = (msgspec.msgpack.Decoder(cls, dec_hook=_dec_hook).decode, cls)
-        _DECODERS[cls] = _DECODERS[cls.KIND] = entry
+        with _DECODER_LOCK:
+            entry = _DECODERS.get(cls)
+            if entry is None:
+                entry = (msgspec.msgpack.Decoder(cls, dec_hook=_dec_hook).decode, cls)
+                _DECODERS[cls] = _DECODERS[cls.KIND] = entry
     return entry
 
 
@@ -1399,3 +1411,7 @@ class EmergencyStop(Message, kw_only=True):
     kind: Literal["estop"]
     source: NodeName
     reason: str = ""
+
+
+for _cls in list(_REGISTRY.values()):  # single-threaded, at import: see _decoder
+    _decoder(_cls)
