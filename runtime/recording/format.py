@@ -126,8 +126,8 @@ _HEADER = msgspec.msgpack.Decoder(_Header)
 def _peek_slow(payload: bytes) -> tuple[str | None, int | None, int | None]:
     try:
         head = _HEADER.decode(payload)
-    except (msgspec.MsgspecError, TypeError, ValueError):  # not a msgpack map, str keys, UTF-8
-        return None, None, None
+    except (msgspec.MsgspecError, TypeError, ValueError, RecursionError):  # not a msgpack map,
+        return None, None, None  # str keys, valid UTF-8; or nested too deep
     kind = head.kind
     return (
         kind if type(kind) is str else None,

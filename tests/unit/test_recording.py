@@ -380,6 +380,10 @@ def test_peek_header_reads_kind_seq_and_stamp() -> None:
     )
     for junk in [b"", b"\x00", b"\xc1\xc1", b"\x81\xa1v", msgpack.packb([1, 2]), bytes(100)]:
         assert peek_header(junk) == (None, None, None)
+    # Nested deeper than msgspec recurses (a RecursionError, which killed the recorder).
+    deep = b"\x81\xa4kind" + b"\x91" * 100_000 + b"\x00"
+    assert peek_header(deep) == (None, None, None)
+    assert peek_header(b"\x91" * 100_000) == (None, None, None)
     rng = random.Random(0)
     for _ in range(2000):  # never raises, whatever the bytes
         blob = bytes(rng.randrange(256) for _ in range(rng.randrange(40)))
