@@ -20,6 +20,7 @@ from runtime.bus.messages import (
     EmergencyStop,
     MasterPose,
     Message,
+    ReplayControl,
     SessionEvent,
     Setpoint,
     SlaveState,
@@ -59,6 +60,8 @@ def valid_example(msg_type: type[Message], arm: str = "right") -> Message:
         return EmergencyStop(source="fuzz", reason="test")
     if msg_type is SessionEvent:
         return SessionEvent(event="demo_start", task="touch_and_return")
+    if msg_type is ReplayControl:
+        return ReplayControl(command="pause")
     raise ValueError(f"no example of {msg_type.__name__}")
 
 

@@ -1,4 +1,5 @@
-"""Fuzz every key the interpolator and the slave subscribe to, through real processes.
+"""Fuzz every key the interpolator, the slave, the recorder and the replay node subscribe
+to, through real processes.
 
 Hostile payloads (``tests/hostile.py``: random bytes, truncated msgpack, deep nesting, huge
 declared lengths, wrong types, NaN and infinity, wrong lengths, wrong arm, wrong kind) are
@@ -6,12 +7,17 @@ published on each key; the expected verdict of each payload comes from the proto
 decoder (:meth:`runtime.bus.keys.Keys.decode`). Then: no node died, every rejection is
 counted (per key: rejected = the invalid payloads sent, and every valid one received),
 resident memory stayed bounded and both 1 kHz loops kept ticking (at least half the rate they
-had just before: the machine is shared, the speed itself is a benchmark's business). Default
-run: 300 payloads per key; ``-m slow``: 100 000 per key.
+had just before: the machine is shared, the speed itself is a benchmark's business). The
+recorder (raw subscription: it decodes nothing on the way in) records every payload of the
+fuzzed keys as received, writes what it receives and drops nothing; after its SIGINT a fresh
+reader reads its file back with at least every payload sent on every key. The replay node
+(paused, on a small recording) counts every rejection on its control key. Default run: 300
+payloads per key; ``-m slow``: 100 000 per key.
 """
 
 from __future__ import annotations
 
+import signal
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -27,11 +33,14 @@ from runtime.bus.messages import (
     MasterPose,
     Message,
     MessageError,
+    ReplayControl,
     SessionEvent,
     Setpoint,
     Stats,
     TrajectoryMsg,
+    encode,
 )
+from runtime.recording import SessionWriter, make_session_metadata, read_session
 
 pytestmark = pytest.mark.timeout(600)
 MAX_RSS_GROWTH_MB = 64
@@ -46,8 +55,14 @@ def _rss_mb(pid: int) -> float:
     raise AssertionError(f"no VmRSS for {pid}")
 
 
+LOOPS = ("interp", "slave")
+"""The fixed-rate loops (their rate is checked)."""
+REC_KEYS = ["master/**", "interpolator/**", "safety/**", "session/**", "slave/*/servo_cp"]
+"""What the recorder records: every fuzzed key (the replay's control key aside)."""
+
+
 def _targets(keys: Keys) -> dict[str, tuple[type[Message], tuple[str, ...]]]:
-    """key -> (message type, the nodes subscribed to it)."""
+    """key -> (message type, the nodes that decode it: they count its rejections)."""
     return {
         keys.master_measured_cp("right"): (MasterPose, ("interp",)),
         keys.master_measured_cp("left"): (MasterPose, ("interp",)),
@@ -56,7 +71,39 @@ def _targets(keys: Keys) -> dict[str, tuple[type[Message], tuple[str, ...]]]:
         keys.session_event(): (SessionEvent, ("interp", "slave")),
         keys.slave_servo_cp("right"): (Setpoint, ("slave",)),
         keys.slave_servo_cp("left"): (Setpoint, ("slave",)),
+        keys.replay_control("replay"): (ReplayControl, ("replay",)),
     }
+
+
+def _small_recording(path: Path) -> Path:
+    """A recording of a few Stats messages (all the paused replay node needs), at ``path``."""
+    k = Keys("lfd")
+    meta = make_session_metadata(node="rec", prefix="lfd", keys=["**"], task="t")
+    with SessionWriter(path, meta, keys=k) as w:
+        for i in range(10):
+            t = (1 + i) * 10_000_000
+            w.write(k.stats("x"), encode(Stats(seq=i, stamp_ns=t, node="x")), t)
+    return path
+
+
+def _start_nodes(
+    start: Callable[..., NodeProcess], tmp_path: Path, names: tuple[str, ...]
+) -> dict[str, NodeProcess]:
+    """Start the nodes ``names`` (of interp, slave, rec, replay)."""
+    replay = {
+        "sessions": [str(_small_recording(tmp_path / "small.mcap"))],
+        "paused": True,
+        "ease_in": False,
+        "wait_subscribers_s": 0.0,
+    }
+    recorder = {"keys": REC_KEYS, "split_on_events": False, "out_dir": "fuzzed"}
+    kinds = {
+        "interp": ("interpolator", {}),
+        "slave": ("slave", {"spin_us": 0}),
+        "rec": ("recorder", recorder),
+        "replay": ("replay", replay),
+    }
+    return {n: start(n, kinds[n][0], kinds[n][1], heartbeat_hz=5.0) for n in names}
 
 
 def _counted(stats: list[Stats], key: str) -> tuple[int, int]:
@@ -68,21 +115,31 @@ def _counted(stats: list[Stats], key: str) -> tuple[int, int]:
     return rejected, c.get(f"received[{key}]", 0)
 
 
-def _fuzz(bus: Bus, start: Callable[..., NodeProcess], per_key: int) -> None:
+def _fuzz(
+    bus: Bus,
+    start: Callable[..., NodeProcess],
+    tmp_path: Path,
+    per_key: int,
+    names: tuple[str, ...] = LOOPS,
+) -> None:
+    """Fuzz the keys of the nodes ``names``: the recorder ("rec") records every key."""
     keys = Keys(bus.prefix)
-    stats = {n: bus.collect(keys.stats(n), Stats) for n in ("interp", "slave")}
-    procs = {
-        "interp": start("interp", "interpolator", {}, heartbeat_hz=5.0),
-        "slave": start("slave", "slave", {"spin_us": 0}, heartbeat_hz=5.0),
+    procs = _start_nodes(start, tmp_path, names)
+    loops = [n for n in LOOPS if n in procs]
+    targets = {
+        key: (msg_type, tuple(n for n in nodes if n in procs))
+        for key, (msg_type, nodes) in _targets(keys).items()
+        if "rec" in procs or set(nodes) & set(procs)
     }
-    wait_until(lambda: all(len(s) >= 2 for s in stats.values()), 20, "Stats of both nodes")
+    stats = {n: bus.collect(keys.stats(n), Stats) for n in procs}
+    wait_until(lambda: all(len(s) >= 2 for s in stats.values()), 20, "Stats of every node")
     rss0 = {n: _rss_mb(p.proc.pid) for n, p in procs.items()}
-    before = {n: (s[-1].ticks, time.monotonic()) for n, s in stats.items()}
+    before = {n: (stats[n][-1].ticks, time.monotonic()) for n in loops}
     time.sleep(1.0)  # the baseline: each loop's rate without fuzzing
-    ticks0 = {n: (s[-1].ticks, time.monotonic()) for n, s in stats.items()}
+    ticks0 = {n: (stats[n][-1].ticks, time.monotonic()) for n in loops}
     baseline = {n: (ticks0[n][0] - b[0]) / (ticks0[n][1] - b[1]) for n, b in before.items()}
     expected: dict[str, int] = {}
-    for seed, (key, (msg_type, _)) in enumerate(_targets(keys).items()):
+    for seed, (key, (msg_type, _)) in enumerate(targets.items()):
         arm = "left" if "/left/" in key else "right"
         pub = bus.session.declare_publisher(
             key, congestion_control=zenoh.CongestionControl.BLOCK, express=False
@@ -104,23 +161,35 @@ def _fuzz(bus: Bus, start: Callable[..., NodeProcess], per_key: int) -> None:
         return all(
             _counted(stats[node], key)[0] == expected[key]
             and _counted(stats[node], key)[1] >= per_key - expected[key]
-            for key, (_, nodes) in _targets(keys).items()
+            for key, (_, nodes) in targets.items()
             for node in nodes
         )
 
+    def recorded() -> bool:
+        if "rec" not in procs:
+            return True
+        c = stats["rec"][-1].counters
+        return c.get("recorder.written", 0) >= per_key * (len(targets) - 1)
+
     try:
         wait_until(all_counted, 60 + per_key / 200, "every payload counted by every node")
+
     except AssertionError:
         seen = {
             (node, key): (_counted(stats[node], key), expected[key])
-            for key, (_, nodes) in _targets(keys).items()
+            for key, (_, nodes) in targets.items()
             for node in nodes
         }
         raise AssertionError(f"(rejected, received) vs expected rejections: {seen}") from None
+    try:
+        wait_until(recorded, 30 + per_key / 200, "every payload written by the recorder")
+    except AssertionError:
+        raise AssertionError(f"recorder: {stats['rec'][-1].counters}") from None
     for name, proc in procs.items():
         assert proc.proc.poll() is None and bus.is_alive(name), f"{name} died:\n{proc.log()}"
         growth = _rss_mb(proc.proc.pid) - rss0[name]
         assert growth < MAX_RSS_GROWTH_MB, f"{name}: resident memory grew by {growth:.0f} MB"
+    for name in loops:
         n0, t0 = ticks0[name]
         newest = stats[name][-1]
         rate = (newest.ticks - n0) / (time.monotonic() - t0)
@@ -128,14 +197,47 @@ def _fuzz(bus: Bus, start: Callable[..., NodeProcess], per_key: int) -> None:
             f"{name}: {rate:.0f} Hz while fuzzed, {baseline[name]:.0f} Hz before"
         )
     assert sum(expected.values()) > 0.9 * per_key * len(expected)  # nearly all are invalid
+    if "rec" in procs:
+        _check_recording(bus, procs["rec"], stats["rec"], tmp_path, per_key)
+
+
+def _check_recording(
+    bus: Bus, rec: NodeProcess, stats: list[Stats], tmp_path: Path, per_key: int
+) -> None:
+    """The recorder wrote all it received, dropped nothing; its file holds every payload."""
+    counters = stats[-1].counters
+    assert counters.get("recorder.dropped", 0) == 0, counters
+    rec.signal(signal.SIGINT)
+    assert rec.wait(30) == 0, rec.log()
+    session = read_session(tmp_path / "fuzzed" / "session.mcap")
+    assert not session.recovered and session.outcome == "stopped"
+    fuzzed = [k for k in _targets(Keys(bus.prefix)) if "/replay/" not in k]
+    short = {k: session.counts.get(k, 0) for k in fuzzed if session.counts.get(k, 0) < per_key}
+    assert not short, f"recorded fewer than the {per_key} payloads sent: {short}"
+    assert sum(1 for _ in session.messages()) == session.message_count
 
 
 def test_fuzzed_inputs_are_counted_and_no_node_dies(
-    bus: Bus, start: Callable[..., NodeProcess]
+    bus: Bus, start: Callable[..., NodeProcess], tmp_path: Path
 ) -> None:
-    _fuzz(bus, start, per_key=300)
+    _fuzz(bus, start, tmp_path, per_key=300)
+
+
+def test_fuzzed_recorder_records_everything_and_replay_counts_its_rejections(
+    bus: Bus, start: Callable[..., NodeProcess], tmp_path: Path
+) -> None:
+    _fuzz(bus, start, tmp_path, per_key=300, names=("rec", "replay"))
 
 
 @pytest.mark.slow
-def test_fuzzed_inputs_100k_per_key(bus: Bus, start: Callable[..., NodeProcess]) -> None:
-    _fuzz(bus, start, per_key=100_000)
+def test_fuzzed_inputs_100k_per_key(
+    bus: Bus, start: Callable[..., NodeProcess], tmp_path: Path
+) -> None:
+    _fuzz(bus, start, tmp_path, per_key=100_000)
+
+
+@pytest.mark.slow
+def test_fuzzed_recorder_and_replay_100k_per_key(
+    bus: Bus, start: Callable[..., NodeProcess], tmp_path: Path
+) -> None:
+    _fuzz(bus, start, tmp_path, per_key=100_000, names=("rec", "replay"))
