@@ -620,6 +620,17 @@ class ArmInterpolator:
         if self.state == "tracking":
             self.state = "stopping"
 
+    def make_idle(self) -> None:
+        """Forget the motion: back to ``idle`` (no setpoint) until the next input, which
+        starts at rest from :meth:`set_start_position` (e.g. when the slave has faulted and
+        holds its arms elsewhere than the last setpoint)."""
+        self.state = "idle"
+        self._start = None
+        self._has_sample = False
+        self._traj = None
+        self._good = None
+        self._stamp = -math.inf
+
     # ------------------------------------------------------------------------------- tick
 
     def tick(self, now_s: float, steps: int = 1) -> SetpointState | None:

@@ -60,11 +60,19 @@ brakes every arm at once from its current state (Ruckig's velocity interface wit
 ``estop_acceleration`` and ``estop_jerk`` limits), the node goes to ``FAULT`` and drops every
 input (``ignored_while_stopped``) until a ``reset`` SessionEvent on ``{prefix}/session/event``.
 
+Slave in FAULT (teleop, ``start_from_measured``): every ``SLAVE_CHECK_S`` (10 ms) the node reads
+the ``operating_state`` of the slave's newest measured state; while it is ``FAULT`` (watchdog,
+after the interpolator itself was restarted, ...) every arm is made idle and the master poses
+are dropped (``ignored_slave_fault``): the slave holds its arms where they are, so when it is
+reset the next pose starts at rest from the measured tip rather than from a setpoint that went
+on without the slave (which made the slave jump on its reset).
+
 Statistics (in :class:`~runtime.bus.messages.Stats` on ``{prefix}/stats/{node}``, 1 Hz): the
 loop's rate, overruns and lateness; counters ``faults.<code>`` (every occurrence, not rate
 limited), ``ruckig.<Result>`` (Ruckig results over all arms, fallbacks included), ``clutch``,
 ``catch_up_steps``, ``trajectories``, ``trajectories_finished``, ``trajectory_arms_ignored``,
-``move_cp_ignored``, ``estops``, ``resets``, ``ignored_while_stopped``, plus the base's
+``move_cp_ignored``, ``estops``, ``resets``, ``ignored_while_stopped``,
+``ignored_slave_fault``, plus the base's
 ``received``/``dropped``/``sent``/``rejected.*``; gauges ``tracking_error_m.<arm>``
 (``|r(now) - setpoint|`` of the last tick, m), ``tracking_error_max_m.<arm>`` (largest since
 the previous Stats) and ``state.<arm>`` (index in ``ARM_STATES``: 0 idle, 1 tracking,
@@ -108,6 +116,8 @@ from runtime.control.loop import LoopParams, PhaseLock
 
 MEASURED_MAX_AGE_S = 1.0
 """A measured slave tip older than this is not used as the start of the first setpoint."""
+SLAVE_CHECK_S = 0.01
+"""Teleop: the slave's operating state (in its measured state) is read this often (s)."""
 IGNORED_LOG_S = 5.0
 """Inputs ignored (move_cp in teleop mode, anything while stopped) are logged this seldom."""
 
@@ -274,6 +284,8 @@ class InterpolatorNode(Node):
                 arm: self.subscribe_raw(k.slave_measured_cp(arm), mode="latest") for arm in p.arms
             }
         self.mappers = {arm: StampMapper() for arm in p.arms}
+        self._slave_fault = False  # the slave's newest measured state said FAULT
+        self._slave_check_s = -1.0  # next time (monotonic s) to read it
         self._error_now = dict.fromkeys(p.arms, 0.0)
         self._error_max = dict.fromkeys(p.arms, 0.0)
         self._reset_error_max = False
@@ -325,7 +337,10 @@ class InterpolatorNode(Node):
         if self.estopped:
             self._drop_inputs(now_s)
         elif self.poses:
-            self._read_poses()
+            if self._slave_faulted(now_s):
+                self._rest_with_slave(now_s)
+            else:
+                self._read_poses()
             self._drop_moves(now_s)
         elif self.trajectories is not None:
             self._read_trajectory(now_s)
@@ -392,6 +407,41 @@ class InterpolatorNode(Node):
         if n:
             self.count("ignored_while_stopped", n)
             self._log_seldom("stopped", now_s, "emergency stop: input ignored until a reset")
+
+    def _slave_faulted(self, now_s: float) -> bool:
+        """Whether the slave's newest measured state (read every SLAVE_CHECK_S) says FAULT."""
+        if now_s < self._slave_check_s:
+            return self._slave_fault
+        self._slave_check_s = now_s + SLAVE_CHECK_S
+        fault = False
+        for inbox in self.measured.values():
+            raw, age = inbox.latest, inbox.age_s()
+            if raw is None or age is None or age > MEASURED_MAX_AGE_S:
+                continue
+            try:
+                fault |= decode(raw.payload, SlaveState).operating_state == "FAULT"
+            except MessageError as exc:
+                self.rejects.record(raw.key, exc)
+        if fault != self._slave_fault:
+            self.log.warning(
+                "slave in FAULT: arms idle, master poses ignored until it is ENABLED again"
+                if fault
+                else "slave ENABLED again: the next pose starts from its measured tip"
+            )
+        self._slave_fault = fault
+        return fault
+
+    def _rest_with_slave(self, now_s: float) -> None:
+        """The slave faulted: forget every motion (it holds its arms where they are, not at
+        the last setpoint) and drop the poses, so that after its reset the arms start at rest
+        from the measured tips instead of jumping to where the master went meanwhile."""
+        for arm in self.core.arms:
+            if self.core[arm].state != "idle":
+                self.core[arm].make_idle()
+                self.mappers[arm].reset()
+        n = sum(1 for inbox in self.poses.values() if inbox.take() is not None)
+        if n:
+            self.count("ignored_slave_fault", n)
 
     def _drop_moves(self, now_s: float) -> None:
         """Teleop mode: a trajectory on move_cp is not executed (counted, logged seldom)."""

@@ -32,13 +32,16 @@ from test_teleop_chain import (
 )
 
 from runtime.bus.keys import Keys
-from runtime.bus.messages import ARMS, SessionEvent, Setpoint, encode
+from runtime.bus.messages import ARMS, SessionEvent, Stats, encode
 
 pytestmark = pytest.mark.timeout(90)
 
 HELD_S = 1.0
 """How long (s) the slave is watched, in FAULT with the restarted interpolator streaming,
 before the reset."""
+RESUME_GAP = 5e-4
+"""The first setpoint the slave applies after the reset is this close (m) to its rest: one
+interpolator tick at the velocity limit (0.25 m/s per axis) is 0.43 mm at most."""
 FOLLOW_MOVE = 1e-3
 """After the reset the right tip moves by more than this (m) along the master's circle."""
 
@@ -62,14 +65,15 @@ def test_restarted_interpolator_moves_the_slave_only_after_a_reset(
         zenoh={"connect": [bus.endpoint]},  # this test's session meets the nodes
         name="restart",
     )
-    seen = Observed(bus, setpoints=True)
-    setpoints: dict[str, list[Setpoint]] = seen.setpoints
+    seen = Observed(bus)
+    interp_stats = bus.collect(Keys(bus.prefix).stats("interp"), Stats)
     launcher = launches(str(path), "--set", f"system.prefix='{bus.prefix}'")
     launcher.wait_for("all 2 node[(]s[)] alive")
     master = MasterStreamer(bus, circles).start()
     try:
 
         def moving() -> bool:
+            assert not seen.slave_faults, [f"{f.code}: {f.detail}" for f in seen.slave_faults]
             last = list(seen.states["right"])[-20:]
             return len(last) == 20 and np.linalg.norm(np.ptp(positions(last), axis=0)) > 1e-4
 
@@ -88,12 +92,13 @@ def test_restarted_interpolator_moves_the_slave_only_after_a_reset(
             lambda: node_pids(tmp_path, ["interp"])["interp"] != first_pid, 30, "a new interp"
         )
         wait_until(lambda: launcher.text.count("interp is alive") >= 2, 30, "interp alive again")
-        # The restarted interpolator streams setpoints again...
+        # The restarted interpolator sees the slave in FAULT: it ignores the master's poses
+        # (its arms idle, no setpoint) instead of moving on without the slave.
         t_back = time.monotonic()
         wait_until(
-            lambda: all(any(s.stamp_ns / 1e9 > t_back for s in setpoints[a][-5:]) for a in ARMS),
+            lambda: interp_stats and interp_stats[-1].counters.get("ignored_slave_fault", 0) > 0,
             10,
-            "setpoints from the restarted interpolator",
+            "the restarted interpolator ignoring poses while the slave is in FAULT",
         )
         wait_until(lambda: time.monotonic() - t_back > HELD_S, HELD_S + 5, "the held time")
         # ...but the slave stayed in FAULT, both tips at rest, every setpoint ignored.
@@ -104,11 +109,6 @@ def test_restarted_interpolator_moves_the_slave_only_after_a_reset(
             ]
             assert held and all(s.operating_state == "FAULT" for s in held), arm
             assert_at_rest(held, f"{arm} in FAULT with the restarted interpolator")
-        wait_until(
-            lambda: seen.slave_stats[-1].counters.get("setpoints_ignored", 0) > 100,
-            5,
-            "the slave's setpoints_ignored count",
-        )
         assert not any(m.state == "ENABLED" for m in seen.slave_op if m.stamp_ns > fault.stamp_ns)
         # The explicit reset: the slave follows again.
         t_reset = time.monotonic()
@@ -129,9 +129,24 @@ def test_restarted_interpolator_moves_the_slave_only_after_a_reset(
         assert all(
             s.operating_state == "ENABLED" for s in _states_after(seen, "right", t_reset + 0.1)
         )
-        after = positions(_states_after(seen, "right", t_reset))
-        jump = float(np.linalg.norm(np.diff(after, axis=0), axis=1).max())
-        print(f"after the reset: largest step between two measured right tips {jump * 1e3:.3f} mm")
+        # It resumes from where the slave rests, not from where the master went meanwhile.
+        for arm in ARMS:
+            states = _states_after(seen, arm, t_reset)
+            rest = np.asarray(states[0].position)  # measured at the reset, in FAULT
+            held = np.asarray(states[0].setpoint_position)
+            first = next(  # the first new setpoint the slave applied
+                (
+                    s
+                    for s in states
+                    if s.operating_state == "ENABLED"
+                    and not np.allclose(s.setpoint_position, held, atol=1e-9)
+                ),
+                None,
+            )
+            assert first is not None, arm
+            gap = float(np.linalg.norm(np.asarray(first.setpoint_position) - rest))
+            print(f"{arm}: first setpoint after the reset {gap * 1e3:.3f} mm from the rest")
+            assert gap < RESUME_GAP, f"{arm}: the slave jumped {gap * 1e3:.1f} mm after the reset"
     finally:
         master.stop()
     launcher.signal(signal.SIGINT)

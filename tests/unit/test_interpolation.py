@@ -236,6 +236,22 @@ def test_idle_publishes_nothing_and_the_first_setpoint_starts_at_the_start_posit
     assert_within_limits(states)
 
 
+def test_make_idle_forgets_the_motion_and_restarts_at_rest_from_the_new_start() -> None:
+    interp = ArmInterpolator(LIMITS, 1000.0)
+    _, states = run(interp, lambda t: P0 + np.array([0.0, 0.0, 0.2 * t]), 300)
+    assert interp.state == "tracking" and np.linalg.norm(states[-1].velocity) > 0.1
+    interp.make_idle()  # e.g. the slave faulted and holds its arm elsewhere
+    assert interp.state == "idle" and interp.tick(0.3) is None
+    elsewhere = P0 + np.array([0.02, 0.0, 0.0])
+    interp.set_start_position(elsewhere)
+    _, states = run(interp, lambda t: P0, 400, t0=0.3 + DT)
+    p, v, _ = arrays(states)
+    assert np.linalg.norm(p[0] - elsewhere) < LIMITS.max_velocity * DT * 2  # no jump
+    assert np.linalg.norm(v[0]) < LIMITS.max_acceleration * DT * 2  # from rest
+    assert np.allclose(p[-1], P0, atol=1e-7)
+    assert_within_limits(states)
+
+
 # ============================================================================================
 # Refused input
 # ============================================================================================
