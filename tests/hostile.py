@@ -20,6 +20,8 @@ from runtime.bus.messages import (
     EmergencyStop,
     MasterPose,
     Message,
+    PlannerSelect,
+    PlanRequest,
     ReplayControl,
     SessionEvent,
     Setpoint,
@@ -62,6 +64,10 @@ def valid_example(msg_type: type[Message], arm: str = "right") -> Message:
         return SessionEvent(event="demo_start", task="touch_and_return")
     if msg_type is ReplayControl:
         return ReplayControl(command="pause")
+    if msg_type is PlanRequest:  # a task nobody serves: a valid request, refused at once
+        return PlanRequest(request_id="fuzz", task="no_such_task", initial_condition=vec)
+    if msg_type is PlannerSelect:  # likewise: no swap (no refit) for the valid ones
+        return PlannerSelect(request_id="fuzz", planner="no_such_planner")
     raise ValueError(f"no example of {msg_type.__name__}")
 
 

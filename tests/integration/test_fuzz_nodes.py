@@ -11,8 +11,10 @@ had just before: the machine is shared, the speed itself is a benchmark's busine
 recorder (raw subscription: it decodes nothing on the way in) records every payload of the
 fuzzed keys as received, writes what it receives and drops nothing; after its SIGINT a fresh
 reader reads its file back with at least every payload sent on every key. The replay node
-(paused, on a small recording) counts every rejection on its control key. Default run: 300
-payloads per key; ``-m slow``: 100 000 per key.
+(paused, on a small recording) counts every rejection on its control key. The planner's
+``plan`` and ``select`` queryables get hostile queries: one reply to each (an error reply, or
+a refusal of a valid request), every rejection counted, and a real plan served afterwards.
+Default run: 300 payloads per key; ``-m slow``: 100 000 per key.
 """
 
 from __future__ import annotations
@@ -33,11 +35,15 @@ from runtime.bus.messages import (
     MasterPose,
     Message,
     MessageError,
+    PlannerSelect,
+    PlanReply,
+    PlanRequest,
     ReplayControl,
     SessionEvent,
     Setpoint,
     Stats,
     TrajectoryMsg,
+    decode,
     encode,
 )
 from runtime.recording import SessionWriter, make_session_metadata, read_session
@@ -241,3 +247,54 @@ def test_fuzzed_recorder_and_replay_100k_per_key(
     bus: Bus, start: Callable[..., NodeProcess], tmp_path: Path
 ) -> None:
     _fuzz(bus, start, tmp_path, per_key=100_000, names=("rec", "replay"))
+
+
+def _fuzz_planner(bus: Bus, start: Callable[..., NodeProcess], per_key: int) -> None:
+    """Hostile queries on the planner's plan and select queryables: each gets one reply (an
+    error reply when it does not decode, a refusal when valid), every rejection is counted,
+    the node stays alive and serves a real plan afterwards."""
+    keys = Keys(bus.prefix)
+    stats = bus.collect(keys.stats("planner"), Stats)
+    params = {"tasks": ["touch_and_return"], "n_demos": 9, "seed": 0}
+    planner = start("planner", "planner", params, heartbeat_hz=5.0)
+    targets = {keys.planner_plan(): PlanRequest, keys.planner_select(): PlannerSelect}
+    expected: dict[str, int] = {}
+    for seed, (key, msg_type) in enumerate(targets.items()):
+        rejected = 0
+        for _, payload in hostile_payloads(valid_example(msg_type), per_key, seed):
+            try:
+                keys.decode(key, payload, msg_type)
+            except MessageError:
+                rejected += 1
+            replies = list(bus.session.get(key, payload=payload, timeout=10.0))
+            assert len(replies) == 1, f"{key}: {len(replies)} replies to {payload[:40]!r}"
+        expected[key] = rejected
+
+    def counted() -> bool:
+        return bool(stats) and all(_counted(stats, k)[0] == n for k, n in expected.items())
+
+    try:
+        wait_until(counted, 20, "every rejected query counted")
+    except AssertionError:
+        got = {k: _counted(stats, k) for k in expected}
+        raise AssertionError(f"(rejected, received) {got} vs expected {expected}") from None
+    assert planner.proc.poll() is None and bus.is_alive("planner"), planner.log()
+    ok = PlanRequest(
+        request_id="after", task="touch_and_return", initial_condition=(-0.065, 0.004, -0.027)
+    )
+    replies = list(bus.session.get(keys.planner_plan(), payload=encode(ok), timeout=20.0))
+    assert len(replies) == 1 and replies[0].ok is not None
+    assert decode(replies[0].ok.payload.to_bytes(), PlanReply).ok
+    # most are invalid (a request has many optional fields: more mutations stay valid)
+    assert sum(expected.values()) > 0.75 * per_key * len(expected)
+
+
+def test_fuzzed_planner_queries_get_replies_and_are_counted(
+    bus: Bus, start: Callable[..., NodeProcess]
+) -> None:
+    _fuzz_planner(bus, start, per_key=300)
+
+
+@pytest.mark.slow
+def test_fuzzed_planner_queries_100k_per_key(bus: Bus, start: Callable[..., NodeProcess]) -> None:
+    _fuzz_planner(bus, start, per_key=100_000)
