@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,29 +29,19 @@ from runtime.recording import read_session
 pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]  # two or more launches: ~50 s
 
 
-def test_a_stopped_recorder_gives_an_incomplete_file_recorded_again(tmp_path: Path) -> None:
-    out = tmp_path / "rec"
-    cmd = [
-        sys.executable, "-m", "runtime.cli.main", "record", "--task", "touch_and_return",
-        "--demos", "1", "--speed", "2", "--out", str(out), "--set", "master.pause_s=0.2",
-    ]  # fmt: skip
+def _run_acting_on(cmd: list[str], act: Callable[[str], None]) -> tuple[int, str]:
+    """Run ``cmd`` (the lfd CLI) to its end (at most 200 s), calling ``act(line)`` on each line
+    of its output as it comes; (exit code, the whole output)."""
     proc = subprocess.Popen(
         cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
     lines: list[str] = []
-    stopped = threading.Event()
 
     def read() -> None:
         assert proc.stdout is not None
         for line in proc.stdout:
             lines.append(line)
-            if "demo 1/1 started" in line and not stopped.is_set():
-                stopped.set()
-                time.sleep(0.3)
-                pid = int((out / "launch" / "recorder.pid").read_text())
-                os.kill(pid, signal.SIGSTOP)  # the issue's case
-                time.sleep(2.5)
-                os.kill(pid, signal.SIGCONT)
+            act(line)
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
@@ -60,7 +51,27 @@ def test_a_stopped_recorder_gives_an_incomplete_file_recorded_again(tmp_path: Pa
         if proc.poll() is None:
             proc.kill()
     reader.join(10)
-    text = "".join(lines)
+    return code, "".join(lines)
+
+
+def test_a_stopped_recorder_gives_an_incomplete_file_recorded_again(tmp_path: Path) -> None:
+    out = tmp_path / "rec"
+    cmd = [
+        sys.executable, "-m", "runtime.cli.main", "record", "--task", "touch_and_return",
+        "--demos", "1", "--speed", "2", "--out", str(out), "--set", "master.pause_s=0.2",
+    ]  # fmt: skip
+    stopped = threading.Event()
+
+    def act(line: str) -> None:
+        if "demo 1/1 started" in line and not stopped.is_set():
+            stopped.set()
+            time.sleep(0.3)
+            pid = int((out / "launch" / "recorder.pid").read_text())
+            os.kill(pid, signal.SIGSTOP)  # the issue's case
+            time.sleep(2.5)
+            os.kill(pid, signal.SIGCONT)
+
+    code, text = _run_acting_on(cmd, act)
     assert code == 0, text[-4000:]
     assert stopped.is_set(), text[-4000:]
     assert "1/1 demonstration(s) of touch_and_return recorded" in text, text[-4000:]
@@ -112,30 +123,15 @@ def test_the_interpolator_stopped_or_killed_puts_the_slave_at_rest_and_fails_the
         "--set", f"recorder.out_dir={json.dumps(str(tmp_path / 'rec'))}",
         "--set", "master.n_demos=1", "--set", "launch.hang_timeout_s=2.0",
     ]  # fmt: skip
-    proc = subprocess.Popen(
-        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-    lines: list[str] = []
     signalled: list[float] = []
 
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.append(line)
-            if "demo 1/1 started" in line and not signalled:
-                time.sleep(0.5)
-                signalled.append(time.time())
-                os.kill(int((out / "interpolator.pid").read_text()), sig)
+    def act(line: str) -> None:
+        if "demo 1/1 started" in line and not signalled:
+            time.sleep(0.5)
+            signalled.append(time.time())
+            os.kill(int((out / "interpolator.pid").read_text()), sig)
 
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    try:
-        code = proc.wait(timeout=200)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    reader.join(10)
-    text = "".join(lines)
+    code, text = _run_acting_on(cmd, act)
     assert code == 1 and signalled, text[-4000:]
     if sig == signal.SIGSTOP:
         hang = re.search(r"interpolator is hung: no heartbeat for [\d.]+ s", text)
