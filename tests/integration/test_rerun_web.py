@@ -11,6 +11,8 @@ import shutil
 import subprocess
 import sys
 import time
+import urllib.parse
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -62,8 +64,9 @@ def _red_pixels(png: bytes) -> int:
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="no system chromium (make test installs it as root)")
-def test_the_web_viewer_draws_the_3d_view(tmp_path: Path) -> None:
-    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (dev extra) missing")
+def _serve(tmp_path: Path) -> tuple[subprocess.Popen, str, int, int]:
+    """``lfd view --web`` on a recorded session: the process, its URL and its two ports,
+    once both listen."""
     _session(tmp_path / "demo_000.mcap")
     web, grpc = free_port(), free_port()
     cmd = [sys.executable, "-m", "runtime.cli.main", "view", "--web", str(tmp_path),
@@ -71,21 +74,52 @@ def test_the_web_viewer_draws_the_3d_view(tmp_path: Path) -> None:
            "--port", "right=0.16,0,0.03"]  # fmt: skip
     log = (tmp_path / "view.log").open("w")
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=log, text=True)
+    log.close()
+    url = ""
+    while "serving on" not in url:
+        url = proc.stdout.readline() if proc.stdout else ""
+        if not url and proc.poll() is not None:
+            raise AssertionError((tmp_path / "view.log").read_text())
+    url = url.split("serving on ")[1].split()[0]
+    deadline = time.monotonic() + 30
+    while not (_listeners(web) and _listeners(grpc)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return proc, url, web, grpc
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.terminate()
     try:
-        url = ""
-        while "serving on" not in url:
-            url = proc.stdout.readline() if proc.stdout else ""
-            assert url or proc.poll() is None, (tmp_path / "view.log").read_text()
-        url = url.split("serving on ")[1].split()[0]
-        deadline = time.monotonic() + 30
-        while not _listeners(web) and time.monotonic() < deadline:
-            time.sleep(0.2)
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=10)
+
+
+def test_the_web_viewer_is_served_on_loopback_only(tmp_path: Path) -> None:
+    """The short version (no browser): both servers listen on 127.0.0.1 only, the page is the
+    Rerun web viewer and it is pointed at the local gRPC proxy."""
+    proc, url, web, grpc = _serve(tmp_path)
+    try:
+        assert {a.rsplit(":", 1)[0] for a in _listeners(web) + _listeners(grpc)} == {"127.0.0.1"}
+        proxy = urllib.parse.unquote(url)
+        assert url.startswith(f"http://127.0.0.1:{web}") and f"127.0.0.1:{grpc}" in proxy, url
+        with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=30) as reply:
+            page = reply.read().decode("utf-8", "replace")
+        assert reply.status == 200 and "wasm" in page.lower(), page[:500]
+    finally:
+        _stop(proc)
+
+
+@pytest.mark.slow  # the software rasteriser takes 20 s idle, 100 s and more on a loaded VM
+def test_the_web_viewer_draws_the_3d_view(tmp_path: Path) -> None:
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (dev extra) missing")
+    proc, url, web, grpc = _serve(tmp_path)
+    try:
         assert {a.rsplit(":", 1)[0] for a in _listeners(web) + _listeners(grpc)} == {"127.0.0.1"}
         shots = _browse(sync_api, url, tmp_path)
     finally:
-        proc.terminate()
-        proc.wait(timeout=20)
-        log.close()
+        _stop(proc)
     assert shots, "no screenshot"
     assert _red_pixels(shots[-1]) > 100, f"3-D view not drawn; see {tmp_path}/shot.png"
 
