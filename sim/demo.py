@@ -115,15 +115,12 @@ def learn(task: str, args: argparse.Namespace, clock: Clock) -> Path:
     from runtime.cli import learn as lrn
 
     model = args.out / "models" / f"{task}.npz"
-    opts = argparse.Namespace(
-        sessions=args.out / "sessions" / task,
-        config=CONFIGS / "learn.toml",
-        planner=None,
-        out=model,
-        param=[],
-        arms=None,
-        task=task,
-    )
+    parser = argparse.ArgumentParser(prog="lfd learn")
+    lrn.add_arguments(parser)  # every option of lfd learn, with its default
+    opts = parser.parse_args(
+        [str(args.out / "sessions" / task), "--config", str(CONFIGS / "learn.toml"),
+         "--out", str(model), "--task", task]
+    )  # fmt: skip
     clock.say(f"learn {task}", "fitting the model on the recorded demonstrations")
     if lrn.run(opts) != 0:
         raise RuntimeError(f"lfd learn failed on {opts.sessions}")
