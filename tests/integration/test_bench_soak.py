@@ -51,7 +51,10 @@ def run_soak(tmp_path: Path, seconds: float, timeout: float) -> tuple[dict, str]
     return report, proc.stdout
 
 
-def check_report(report: dict) -> None:
+def check_report(report: dict, soaked: bool = True) -> None:
+    """Every figure of every node; with ``soaked`` (a run of a minute, not the 2 s smoke run,
+    whose window may hold only a node's first Stats, sent before its loop ticked) also that
+    each loop ticked and the window's counts fit in the window."""
     assert report["benchmark"] == "soak"
     seconds = report["soaked_s"]
     for name in LOOPS:
@@ -62,7 +65,8 @@ def check_report(report: dict) -> None:
         # the soak window's counts, not the node's since its start; no floor on the rate (a
         # benchmark figure: the slave managed 565 of 1000 Hz with ticks of 1.67 ms one day)
         covered = row["ticks_soak"] + row["skipped_soak"]
-        assert row["ticks"] > 0 and 0 <= covered <= 1.5 * rate * seconds + 50, (name, row)
+        assert 0 <= covered <= 1.5 * rate * seconds + 50, (name, row)
+        assert row["ticks"] > 0 or not soaked, (name, row)
         assert row["lateness_max_us"] >= row["lateness_p999_us"] >= row["lateness_p50_us"]
     for name in NODES:
         mem = report["memory"][name]
@@ -83,7 +87,8 @@ def check_report(report: dict) -> None:
 @pytest.mark.timeout(60)
 def test_short_soak_reports_every_figure_for_every_node(tmp_path: Path) -> None:
     report, stdout = run_soak(tmp_path, 2.0, timeout=50)
-    check_report(report)  # a slave fault ending the launch early (a loaded machine) says so:
+    check_report(report, soaked=False)
+    # a slave fault ending the launch early (a loaded machine) says so:
     assert report["ended_early"] is None or report["faults"], report["ended_early"]
     assert "soak:" in stdout and "/ 2 s" in stdout  # progress lines
     heads = [line.split()[:3] for line in stdout.splitlines()]
