@@ -116,7 +116,13 @@ def test_live_swaps_change_the_next_plan_and_restart_nothing(
     ic = np.asarray(NOMINAL_LEFT_TIP) - np.asarray(NOMINAL_RIGHT_TIP)
     wait_until(lambda: len(measured) > 10, 10, "the slave's measured state")
 
-    first = _plan(bus, task=TASK, from_measured=True)
+    def measured_plan() -> PlanReply | None:
+        """The plan from the measured start, once the planner too receives the slave's states
+        (this session's subscriber may be matched before the planner's, under load)."""
+        reply = _plan(bus, task=TASK, from_measured=True)
+        return None if not reply.ok and "no recent measured state" in reply.error else reply
+
+    first = wait_until(measured_plan, 15, "a plan from the measured start")
     assert first.ok and first.planner == "dtw_lwr", first.error
     np.testing.assert_allclose(first.initial_condition, ic, atol=1e-6)
     measured_ic = np.asarray(first.initial_condition)
