@@ -170,7 +170,10 @@ def test_colliding_setpoint_is_refused_and_the_arm_holds(
         held = list(states["right"])[n_before:]
         assert len(held) > 120  # 0.6 s at 200 Hz or more (1 kHz nominal; see MIN_REST_STATES)
         assert all(_near(s.position, RIGHT) and _near(s.setpoint_position, RIGHT) for s in held)
-        assert sum(f.code == "collision" for f in faults) == 1
+        # one event per fault_interval_s (1 s) of the slave's own clock: the test may see the
+        # first one late on a loaded machine, so its 0.6 s can reach past that second
+        collisions = [f.stamp_ns for f in faults if f.code == "collision"]
+        assert sum(t < collisions[0] + 1e9 for t in collisions) == 1, collisions
         # A valid setpoint again: followed.
         target = RIGHT + np.array([0.0, 0.005, 0.0])
         streamer.set_path(lambda t: {"right": target, "left": LEFT})
