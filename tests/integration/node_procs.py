@@ -92,9 +92,11 @@ class Bus:
         self._entities.append(self.session.declare_subscriber(key, on_sample))
         return out
 
-    def publisher(self, key: str) -> zenoh.Publisher:
-        """A raw publisher on ``key`` (bytes in, no checks)."""
-        pub = self.session.declare_publisher(key, express=True)
+    def publisher(self, key: str, block: bool = False) -> zenoh.Publisher:
+        """A raw publisher on ``key`` (bytes in, no checks); ``block``: congestion control
+        BLOCK (nothing dropped when the link is congested), else Zenoh's default DROP."""
+        congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        pub = self.session.declare_publisher(key, express=True, congestion_control=congestion)
         self._entities.append(pub)
         return pub
 

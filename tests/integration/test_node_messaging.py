@@ -135,7 +135,9 @@ def test_malformed_payloads_are_counted_and_survived(
     stats = bus.collect(f"{p}/stats/echo2", Stats)
     pongs = bus.collect(f"{p}/e/pong", MasterPose)
     _wait_alive(bus, echo)
-    ping = bus.publisher(f"{p}/e/ping")
+    # BLOCK: each malformed payload is sent once and must be counted once, so none may be
+    # dropped on a congested link (a CI run on a loaded VM lost some with DROP).
+    ping = bus.publisher(f"{p}/e/ping", block=True)
     key = f"{p}/e/ping"
     # Gossip links take a moment: send valid pings until one comes back.
     wait_until(
@@ -147,8 +149,7 @@ def test_malformed_payloads_are_counted_and_survived(
     for payload in bad.values():
         ping.put(payload)
     valid = MasterPose(arm="right", position=(1.0, 2.0, 3.0), seq=12345)
-    # The test's publisher drops under congestion (Zenoh's default): send the valid message
-    # until its echo comes back rather than rely on one sample.
+    # Send the valid message until its echo comes back rather than rely on one sample.
     wait_until(
         lambda: ping.put(encode(valid)) or any(m.seq == 12345 for m in pongs),
         10,
@@ -160,7 +161,10 @@ def test_malformed_payloads_are_counted_and_survived(
         c = stats[-1].counters if stats else {}
         return all(c.get(f"rejected.{reason}[{key}]") == 1 for reason in bad)
 
-    wait_until(all_counted, 10, f"every rejection counted in Stats; last: {stats[-1:]}")
+    try:
+        wait_until(all_counted, 10, "every rejection counted in Stats")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; the last Stats: {stats[-1:]}") from None
     counters = stats[-1].counters
     assert counters["rejected"] == len(bad)
     assert echo.proc.poll() is None, echo.log()

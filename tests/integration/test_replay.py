@@ -4,13 +4,15 @@ Every recording here is a real MCAP file written with the recorder's writer
 (:func:`write_session`); the replay is a fresh ``lfd replay`` process that connects to the
 test's session; the test's subscriber sees what reaches the bus.
 
-Timing tolerance: at ``--rate 1`` (and 2) each inter-message spacing is the recorded one
-(divided by the rate) within LOOSE_P99_S = 10 ms at the 99th percentile in the default run,
-and the whole replay lasts the recorded time within 5 %: the replay sleeps to each deadline
-(it does not spin: two cores are shared by every node), and on a VM loaded by other test
-suites (load 20 on 2 cores) a 1 ms sleep wakes 2-8 ms late (measured there: p50 1.9 ms,
-p99 7.9 ms for 2 ms spacings). The slow variant asks for STRICT_P99_S = 1 ms at 200 Hz over
-10 s, for an idle machine.
+Timing tolerance: at ``--rate 1`` (and 2) each message arrives at its recorded time
+(divided by the rate, after the constant delivery delay) within LOOSE_P95_S = 10 ms at the
+95th percentile in the default run, and the whole replay lasts the recorded time within 5 %.
+The recording has 40 ms pauses, which a replay that ignored its timing would lose. The
+tolerance is loose because the replay sleeps to each deadline (it does not spin: two cores
+are shared by every node), and on a loaded VM a 1 ms sleep wakes 2-8 ms late and the test's
+subscriber receives in bursts (a CI run: spacing p50 2.0 ms, p99 14 ms for 2 ms spacings).
+The slow variant asks for each spacing within STRICT_P99_S = 1 ms at the 99th percentile at
+200 Hz over 10 s, for an idle machine.
 """
 
 from __future__ import annotations
@@ -39,18 +41,21 @@ from runtime.recording import SessionWriter, make_session_metadata, read_session
 
 MS = 1_000_000
 T0 = 7_000 * MS
-LOOSE_P99_S = 0.010
+LOOSE_P95_S = 0.010
 STRICT_P99_S = 0.001
 
 
-def write_session(path: Path, n: int, period_ms: float, prefix: str = "lfd") -> None:
+def write_session(
+    path: Path, n: int, period_ms: float, prefix: str = "lfd", pause_ms: float = 0.0
+) -> None:
     """``n`` slave states and, every 10th, a stats message and a session event; log times
-    ``period_ms`` apart (a recording made under ``prefix``)."""
+    ``period_ms`` apart, and ``pause_ms`` more after every 50th message (a recording made
+    under ``prefix``)."""
     k = Keys(prefix)
     meta = make_session_metadata(node="rec", prefix=prefix, keys=["**"], task="t")
     with SessionWriter(path, meta, keys=k) as w:
         for i in range(n):
-            t = T0 + round(i * period_ms * MS)
+            t = T0 + round((i * period_ms + (i // 50) * pause_ms) * MS)
             if i % 10 == 5:
                 w.write(k.stats("x"), encode(Stats(seq=i, stamp_ns=t, node="x")), t)
             elif i % 10 == 9:
@@ -133,6 +138,14 @@ def session(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.fixture
+def paused_session(tmp_path: Path) -> Path:
+    """300 messages 2 ms apart with a 40 ms pause after every 50th: 0.798 s."""
+    path = tmp_path / "paused.mcap"
+    write_session(path, n=300, period_ms=2.0, pause_ms=40.0)
+    return path
+
+
 def test_rate_0_delivers_every_message_in_order_exactly_once(bus: Bus, tmp_path: Path) -> None:
     path = tmp_path / "big.mcap"
     write_session(path, n=5000, period_ms=1.0)  # 5 s of recording
@@ -148,24 +161,37 @@ def test_rate_0_delivers_every_message_in_order_exactly_once(bus: Bus, tmp_path:
     assert took < 5.0, f"rate 0 took {took:.1f} s for a 5 s recording"
 
 
+def _log_times(path: Path) -> np.ndarray:
+    return np.array([m[1] for m in read_session(path).messages()], dtype=np.int64) / 1e9
+
+
 def _spacing_errors(path: Path, seen: Observer, rate: float) -> np.ndarray:
-    log = np.array([m[1] for m in read_session(path).messages()], dtype=np.int64) / 1e9
-    rx = seen.times()
+    log, rx = _log_times(path), seen.times()
     assert len(rx) == len(log)
     return np.abs(np.diff(rx) - np.diff(log) / rate)
 
 
+def _schedule_errors(path: Path, seen: Observer, rate: float) -> np.ndarray:
+    """How far each message arrived from the recorded schedule (divided by the rate), after
+    removing the constant delivery delay (the median): bursts and lost pauses show here."""
+    log, rx = _log_times(path), seen.times()
+    assert len(rx) == len(log)
+    offset = (rx - rx[0]) - (log - log[0]) / rate
+    return np.abs(offset - np.median(offset))
+
+
 @pytest.mark.parametrize("rate", [1.0, 2.0])
-def test_rate_keeps_the_recorded_spacing(bus: Bus, session: Path, rate: float) -> None:
+def test_rate_keeps_the_recorded_spacing(bus: Bus, paused_session: Path, rate: float) -> None:
     seen = Observer(bus)
-    code, _, err = finish(replay(bus, session, "--rate", str(rate)))
+    code, _, err = finish(replay(bus, paused_session, "--rate", str(rate)))
     assert code == 0, err[-3000:]
     wait_until(lambda: len(seen.payloads()) >= 300, 10, "every message")
-    errors = _spacing_errors(session, seen, rate)
-    print(f"rate {rate}: spacing error p50/p99/max ms", np.percentile(errors, [50, 99, 100]) * 1e3)
+    errors = _schedule_errors(paused_session, seen, rate)
+    print(f"rate {rate}: schedule error p50/p95/max ms", np.percentile(errors, [50, 95, 100]) * 1e3)
     span = seen.times()[-1] - seen.times()[0]
-    assert span == pytest.approx(0.598 / rate, rel=0.05, abs=0.02)
-    assert np.percentile(errors, 99) < LOOSE_P99_S, np.percentile(errors, [50, 99, 100])
+    assert span == pytest.approx(0.798 / rate, rel=0.05, abs=0.02)
+    # Each 40 ms pause is kept: a replay that dropped them would be off by 20-100 ms here.
+    assert np.percentile(errors, 95) < LOOSE_P95_S, np.percentile(errors, [50, 95, 100])
 
 
 @pytest.mark.slow

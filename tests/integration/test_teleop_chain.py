@@ -50,8 +50,11 @@ tests/unit/test_interpolation.py), plus a few ms of delay at 6.3 cm/s (0.06 mm/m
 TRACK_P95_TOLERANCE = 3e-3
 """95th percentile of that error (m): as above, plus the lag after a stall of the loaded
 2-core machine (a 20 ms stall at 6.3 cm/s is 1.3 mm until it is caught up)."""
-MAX_RECOVERING = 0.5
-"""Largest fraction of states left out so; beyond it the run says nothing about tracking."""
+MIN_STEADY_STATES = 400
+"""States per arm outside stall recovery that the tracking test needs: it streams for
+MOTION_S, and longer (up to MOTION_MAX_S) while a loaded machine's stalls leave fewer (a CI
+run had 67 % of 2 s recovering)."""
+MOTION_MAX_S = 12.0
 BEST_DELAY_MAX_S = 0.02
 """The delay that minimises the median error (searched over 0..50 ms) is at most this:
 the chain adds no systematic lag beyond a couple of ticks (generous for a loaded machine)."""
@@ -223,8 +226,20 @@ def test_measured_tips_follow_the_master_path(bus: Bus, start: Callable[..., Nod
     seen = Observed(bus)
     start_chain(start, watchdog_s=WATCHDOG_S)
     master = MasterStreamer(bus, circles).start()
+
+    def steady_count(arm: str) -> int:
+        states = moving_states(list(seen.states[arm]), master.sent[-1].stamp_ns / 1e9)
+        if not states:
+            return 0
+        return int((~after_stalls(stamps_s(states), master_stamps(master, arm))).sum())
+
+    def enough() -> bool:
+        if time.monotonic() - master.t0 < MOTION_S:
+            return False
+        return all(steady_count(arm) >= MIN_STEADY_STATES for arm in ARMS)
+
     try:
-        wait_until(lambda: time.monotonic() - master.t0 > MOTION_S, MOTION_S + 10, "the motion")
+        wait_until(enough, MOTION_MAX_S, f"{MIN_STEADY_STATES} steady states per arm")
     finally:
         master.stop()
     t_end = master.sent[-1].stamp_ns / 1e9
@@ -244,7 +259,7 @@ def test_measured_tips_follow_the_master_path(bus: Bus, start: Callable[..., Nod
             f"max {error.max() * 1e3:.3f} mm; best delay {best * 1e3:.1f} ms "
             f"(p50 {best_median * 1e3:.3f} mm)"
         )
-        assert recovering.mean() < MAX_RECOVERING, report[-1]
+        assert steady.size >= MIN_STEADY_STATES, report[-1]
         assert np.median(error) < TRACK_MEDIAN_TOLERANCE, report[-1]
         assert np.percentile(steady, 95) < TRACK_P95_TOLERANCE, report[-1]
         assert best <= BEST_DELAY_MAX_S, report[-1]
