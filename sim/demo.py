@@ -98,16 +98,24 @@ def record(task: str, args: argparse.Namespace, clock: Clock) -> int:
 
     sessions = args.out / "sessions" / task
     opts = argparse.Namespace(
-        task=task, demos=args.demos, out=sessions, seed=args.seed, speed=1.0, overrides=[]
-    )
+        task=task, demos=args.demos, out=sessions, seed=args.seed, speed=1.0, overrides=[],
+        retries=2,
+    )  # fmt: skip
     launch_dir = (args.out / "launch" / f"record-{task}").resolve()
-    sets = [*rec.overrides(opts), f'system.output="{launch_dir}"']
+    sets = [f'system.output="{launch_dir}"']
     sets += ["master.pause_s=0.3", "master.placement_s=0.5", "master.start_delay_s=0.3"]
     # A loaded machine stalls processes for a few hundred ms: a longer watchdog, more retries.
     sets += ["slave.watchdog_s=0.5", "master.fault_retries=5", "master.placement_timeout_s=10"]
-    config = load_config(args.record_config, sets)
-    clock.say(f"record {task}", f"{args.demos} demonstrations through the master emulator")
-    return launch(config, _Lines(clock, f"record {task}", args.verbose), quiet=True)
+    stage = f"record {task}"
+
+    def launch_once(only: list[int] | None) -> int:
+        config = load_config(args.record_config, [*rec.overrides(opts, only), *sets])
+        return launch(config, _Lines(clock, stage, args.verbose), quiet=True)
+
+    clock.say(stage, f"{args.demos} demonstrations through the master emulator")
+    # As lfd record: a demonstration recorded incomplete is recorded again (2 more rounds).
+    code, todo = rec.record_until_complete(opts, launch_once, lambda text: clock.say(stage, text))
+    return code if code != 0 or not todo else 1
 
 
 def learn(task: str, args: argparse.Namespace, clock: Clock) -> Path:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -111,21 +112,41 @@ def run(args: argparse.Namespace) -> int:
     if problem:
         print(f"lfd record: {problem}; nothing started", file=sys.stderr)
         return EXIT_CONFIG
-    todo = list(range(args.demos))
+    code, todo = record_until_complete(args, lambda only: _launch(args, only))
+    if code == EXIT_CONFIG:
+        return code
+    return _summary(args, code, todo)
+
+
+def record_until_complete(
+    args: argparse.Namespace,
+    launch_once: Callable[[list[int] | None], int],
+    say: Callable[[str], None] = print,
+) -> tuple[int, list[int]]:
+    """Launch (``launch_once(only)``, ``only=None`` the first time) until every one of
+    ``args.demos`` demonstrations of ``args.task`` has a completed recording in ``args.out``,
+    or ``args.retries`` more rounds were played, or a launch failed.
+
+    Returns
+    -------
+    code : int
+        Exit code of the last launch.
+    todo : list of int
+        The demonstrations (0-based) still without a completed recording.
+    """
+    todo: list[int] = list(range(args.demos))
     code = 0
     for round_ in range(args.retries + 1):
-        code = _launch(args, None if round_ == 0 else todo)
-        if code == EXIT_CONFIG:
-            return code
+        code = launch_once(None if round_ == 0 else todo)
         todo = missing_demos(_sessions(args.out), args.task, args.demos)
         if code != 0 or not todo or round_ == args.retries:
             break
         latest = {s.metadata.get("demo_index"): s for s in _sessions(args.out)}
         for i in todo:
             why = _why(latest[i]) if i in latest else "no recording"
-            print(f"demo {i + 1}/{args.demos} not recorded completely: {why}")
-        print(f"recording {len(todo)} demonstration(s) again: {[i + 1 for i in todo]}")
-    return _summary(args, code, todo)
+            say(f"demo {i + 1}/{args.demos} not recorded completely: {why}")
+        say(f"recording {len(todo)} demonstration(s) again: {[i + 1 for i in todo]}")
+    return code, todo
 
 
 def folder_problem(folder: Path, task: str) -> str:

@@ -1,7 +1,9 @@
 """``lfd demo``, the README's first command, end to end in a fresh process on its shortest
 variant: record two demonstrations of TOUCH AND RETURN through the master emulator, learn the
 model from the recordings (``lfd learn``'s own options and defaults), execute once from a new
-initial condition, print the table, write demo.json and demo.png. About a minute; the whole
+initial condition, print the table, write demo.json and demo.png. A demonstration recorded
+incomplete (a loaded CI VM lost 0.1 s of slave states once) is recorded again, as by ``lfd
+record``, so the model still learns from 2. About a minute; the whole
 default pipeline (``make demo``) is the closing note's figure, not a test."""
 
 from __future__ import annotations
@@ -17,8 +19,6 @@ from runtime.planning import Planner
 pytestmark = pytest.mark.timeout(400)
 
 
-@pytest.mark.slow  # failed once in three fresh-clone CI runs at the end of the session, cause
-# not yet read (passed in the other two and in every run in the main checkout)
 def test_the_shortest_demo_runs_every_stage(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     proc = run_lfd(
