@@ -193,11 +193,12 @@ def load_datasets(args: argparse.Namespace) -> tuple[dict[str, list[Any]], str]:
 
         datasets: dict[str, list[Any]] = {}
         for folder in args.sessions:
-            demos = load_recorded_demonstrations(folder)
-            task = str(demos[0].metadata.get("task"))
-            if task not in args.tasks:
-                continue
-            datasets.setdefault(task, []).extend(demos)
+            # Each demonstration by its own task: a folder recorded before folders kept one
+            # task may mix them, and a mix is never learned or judged as one task.
+            for demo in load_recorded_demonstrations(folder):
+                task = str(demo.metadata.get("task"))
+                if task in args.tasks:
+                    datasets.setdefault(task, []).append(demo)
         return datasets, "recorded sessions " + ", ".join(str(f) for f in args.sessions)
     from sim.tasks import generate_demonstrations
 

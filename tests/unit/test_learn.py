@@ -203,3 +203,25 @@ def test_learn_refuses_a_folder_mixing_tasks_unless_one_is_chosen(
     args = parser.parse_args([*map(str, [tmp_path, "--planner", "mean", "--out", model]),
                               "--task", "touch_and_return"])  # fmt: skip
     assert learn_cli.run(args) == 0
+
+
+def test_eval_sessions_keep_each_demonstration_with_its_own_task(tmp_path: Path) -> None:
+    """A folder recorded before folders kept one task can mix tasks: ``lfd eval --sessions``
+    judges each demonstration under its own task, never the mix as the first one's."""
+    import argparse
+
+    from sim.evaluation import load_datasets
+
+    _write_demo(tmp_path / "demo_000.mcap", ["right", "left"], RIGHT0, LEFT0)
+    _write_demo(tmp_path / "demo_001.mcap", ["right"], RIGHT0, LEFT0)
+    _write_demo(tmp_path / "demo_002.mcap", ["right"], RIGHT0 + 0.001, LEFT0)
+    tasks = ["touch_and_return", "looping_two_arms"]
+    args = argparse.Namespace(sessions=[tmp_path], tasks=tasks)
+    datasets, _ = load_datasets(args)
+    assert {task: len(demos) for task, demos in datasets.items()} == {
+        "looping_two_arms": 1,
+        "touch_and_return": 2,
+    }
+    assert all(d.metadata["task"] == t for t, demos in datasets.items() for d in demos)
+    only = load_datasets(argparse.Namespace(sessions=[tmp_path], tasks=["touch_and_return"]))[0]
+    assert list(only) == ["touch_and_return"]
