@@ -16,6 +16,10 @@ from pathlib import Path
 import pytest
 
 TASKS = ("touch_and_return", "looping_single_arm", "looping_two_arms")
+# The planners the claims compare and three of the hardest letters (the whole default, every
+# registered planner and all 26 letters, takes 95 s here: the closing note's figures).
+PLANNERS = ("--planners", "dtw_lwr", "nearest", "promp")
+LETTERS = ("--letter-names", "A", "U", "Y")
 KEYS = {"mean_error", "rms_error", "jerk_planned", "jerk_demonstrated", "plan_ms_p50", "success"}
 
 
@@ -23,7 +27,7 @@ KEYS = {"mean_error", "rms_error", "jerk_planned", "jerk_demonstrated", "plan_ms
 def evaluation(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, str]:
     out = tmp_path_factory.mktemp("eval")
     proc = subprocess.run(
-        [sys.executable, "-m", "runtime.cli.main", "eval", "--out", str(out)],
+        [sys.executable, "-m", "runtime.cli.main", "eval", "--out", str(out), *PLANNERS, *LETTERS],
         capture_output=True,
         text=True,
         timeout=480,
