@@ -656,7 +656,7 @@ class Sequencer:
         cfg, plan = self.config, self.current
         script_t = (t - self._t_phase) * cfg.speed
         duration = plan.script.duration
-        right, left = plan.script.sample(min(script_t, duration))
+        right, left = plan.script.tabulated().sample(min(script_t, duration))
         self._targets = (right, left)
         if script_t < duration:
             return

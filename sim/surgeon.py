@@ -326,6 +326,13 @@ class LoopPath:
         return points - self.anchor + self.right_start
 
 
+TABLE_DT = 1e-3
+"""Grid of :class:`TabulatedScript` (s): linear interpolation on it is within 0.1 um of the
+script on the three tasks (the tremor's highest frequency is far below 1 kHz)."""
+TABLE_BLOCK = 250
+"""Grid points :class:`TabulatedScript` computes at once (one vectorised :meth:`sample`)."""
+
+
 class DemoScript:
     """The continuous-time surgeon of one demonstration.
 
@@ -404,6 +411,56 @@ class DemoScript:
         """The learned state at times ``t`` (n,): right tip (n, 3) or right and left (n, 6)."""
         right, left = self.sample(np.atleast_1d(t))
         return np.hstack([right, left]) if self.moves_left else right
+
+    def tabulated(self, dt: float = TABLE_DT) -> TabulatedScript:
+        """This script on a grid of ``dt`` (s), for sampling one time at a time (cached)."""
+        table = self.__dict__.get("_table")
+        if table is None or table.dt != dt:
+            table = self.__dict__["_table"] = TabulatedScript(self, dt)
+        return table
+
+
+class TabulatedScript:
+    """A :class:`DemoScript` sampled on a grid of ``dt``, linearly interpolated in between.
+
+    What the master emulator plays at its tick rate: one vectorised :meth:`DemoScript.sample`
+    per block of TABLE_BLOCK grid points, computed when the time first reaches it (about 1 ms
+    per block, no stall), against about 0.7 ms for every scalar sample on a slow machine.
+
+    Parameters
+    ----------
+    script : DemoScript
+    dt : float
+        Grid step (s).
+    """
+
+    def __init__(self, script: DemoScript, dt: float = TABLE_DT) -> None:
+        if not dt > 0.0:
+            raise ValueError(f"TabulatedScript: dt must be positive, got {dt!r}")
+        self.script, self.dt = script, float(dt)
+        self._n = max(1, math.ceil(script.duration / self.dt))  # last grid index
+        self._blocks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _block(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Grid points ``b * TABLE_BLOCK`` to ``(b + 1) * TABLE_BLOCK`` (inclusive), (n, 3) each."""
+        block = self._blocks.get(b)
+        if block is None:
+            k = np.arange(b * TABLE_BLOCK, min((b + 1) * TABLE_BLOCK, self._n) + 1)
+            block = self._blocks[b] = self.script.sample(k * self.dt)
+        return block
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Tip positions at time ``t`` (s), clamped to [0, duration]: right, left (3,) each."""
+        duration = self.script.duration
+        t = min(max(float(t), 0.0), duration)
+        i = min(int(t / self.dt), self._n - 1)
+        b, j = divmod(i, TABLE_BLOCK)
+        right, left = self._block(b)
+        t_i = i * self.dt  # the last grid point is the script's end: a shorter last interval
+        f = min((t - t_i) / (min(t_i + self.dt, duration) - t_i), 1.0)
+        if f <= 0.0:
+            return right[j].copy(), left[j].copy()
+        return right[j] + f * (right[j + 1] - right[j]), left[j] + f * (left[j + 1] - left[j])
 
 
 def build_script(

@@ -606,3 +606,21 @@ def test_knobs_are_independent_streams():
     np.testing.assert_array_equal(a.phase(t), b.phase(t))
     gap = np.abs(a.states(t) - b.states(t)).max()
     assert 0.0 < gap < 0.001  # only the tremor differs
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_tabulated_script_is_the_script_within_a_tenth_of_a_micrometre(task: str) -> None:
+    """What the master plays one tick at a time: the script on a 1 ms grid, interpolated."""
+    script = make_script(task, IC_NOMINAL, 3, Variability())
+    table = script.tabulated()
+    assert script.tabulated() is table  # cached
+    times = np.random.default_rng(1).uniform(0.0, script.duration, 400)
+    for t in [0.0, script.duration, 0.25, 0.2505, *times]:
+        for got, exact in zip(table.sample(t), script.sample(t), strict=True):
+            assert np.abs(got - exact).max() < 1e-7, (task, t)
+    # Clamped outside [0, duration], as the script is; exact at both ends.
+    for t, end in ((-1.0, 0.0), (script.duration + 5.0, script.duration)):
+        for got, exact in zip(table.sample(t), script.sample(end), strict=True):
+            np.testing.assert_array_equal(got, exact)
+    with pytest.raises(ValueError, match="dt must be positive"):
+        script.tabulated(0.0)
