@@ -30,6 +30,10 @@ Usage::
 
     .venv/bin/python tools/bench_soak.py --json out/bench_soak.json          # 10 minutes
     .venv/bin/python tools/bench_soak.py --seconds 60 --json out/bench_soak_60s.json
+    .venv/bin/python tools/bench_soak.py --set slave.watchdog_s=0.5 --set master.fault_retries=50
+
+``--set`` changes the launch file as ``lfd launch --set`` does (a machine too slow for the
+record system's 0.2 s watchdog soaks with a longer one; the report names the overrides).
 """
 
 from __future__ import annotations
@@ -157,14 +161,18 @@ class Watcher:
                 self.lost[key] = self.lost.get(key, 0) + gap.lost
 
 
-def launch_command(tmp: Path, prefix: str, seconds: float) -> list[str]:
-    """``lfd launch configs/record.toml`` with this run's prefix, folders and length."""
+def launch_command(
+    tmp: Path, prefix: str, seconds: float, overrides: list[str] | tuple[str, ...] = ()
+) -> list[str]:
+    """``lfd launch configs/record.toml`` with this run's prefix, folders and length, then the
+    user's ``--set`` overrides."""
     n_demos = max(2, math.ceil((seconds + START_TIMEOUT_S) / DEMO_S_MIN))
     sets = [
         format_override("system.prefix", prefix),
         format_override("system.output", tmp / "launch"),
         format_override("recorder.out_dir", tmp / "recordings"),
         format_override("master.n_demos", n_demos),
+        *overrides,
     ]
     cmd = [sys.executable, "-m", "runtime.cli.main", "launch", str(CONFIG)]
     for s in sets:
@@ -200,15 +208,16 @@ def read_pids(folder: Path) -> dict[str, int]:
     return pids
 
 
-def run(seconds: float, tmp: Path, progress_s: float) -> dict[str, Any]:
-    """Launch, soak for ``seconds``, stop, return the report."""
+def run(
+    seconds: float, tmp: Path, progress_s: float, overrides: list[str] | tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """Launch (with the ``--set`` ``overrides``), soak for ``seconds``, stop, return the report."""
     prefix = f"bench_soak_{os.getpid()}_{time.monotonic_ns() % 10**6}"
     keys = Keys(prefix)
     launch_dir = tmp / "launch"
     log = (tmp / "launch.log").open("w", encoding="utf-8")
-    proc = subprocess.Popen(
-        launch_command(tmp, prefix, seconds), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT
-    )
+    cmd = launch_command(tmp, prefix, seconds, overrides)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     watcher = Watcher(prefix)
     try:
         connect = wait_for(lambda: read_endpoint(launch_dir), 30.0, "endpoint.json", proc)
@@ -241,6 +250,7 @@ def run(seconds: float, tmp: Path, progress_s: float) -> dict[str, Any]:
         "config": {
             "seconds": seconds,
             "launch_file": str(CONFIG.relative_to(ROOT)),
+            "overrides": list(overrides),
             "launch_exit_code": code,
         },
         "soaked_s": outcome["soaked_s"],
@@ -406,7 +416,9 @@ MEMORY_COLUMNS = [
 def report_of(data: dict[str, Any]) -> Report:
     out = Report(data)
     out.add_text(
-        f"soak of {data['config']['seconds']:g} s ({data['config']['launch_file']}); "
+        f"soak of {data['config']['seconds']:g} s ({data['config']['launch_file']}"
+        + "".join(f" --set {o}" for o in data["config"].get("overrides", []))
+        + "); "
         "loop figures in us, since each node started"
     )
     out.add_table([{"name": n, **r} for n, r in data["loops"].items()], LOOP_COLUMNS)
@@ -437,6 +449,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--progress-s", type=float, default=10.0, help="seconds between progress lines"
     )
+    parser.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="launch-file override, as for lfd launch (repeatable; e.g. slave.watchdog_s=0.5)",
+    )  # fmt: skip
     add_json_argument(parser)
     args = parser.parse_args(argv)
     if not 0 < args.seconds <= 24 * 3600:
@@ -449,7 +465,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench_soak_") as tmp:
-        data = run(args.seconds, Path(tmp), args.progress_s)
+        data = run(args.seconds, Path(tmp), args.progress_s, args.overrides)
     report_of(data).emit(args.json)
     ok = all(r["stats"] for r in data["loops"].values()) and None not in (
         v for m in data["memory"].values() for v in m.values()
