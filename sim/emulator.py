@@ -69,6 +69,7 @@ from sim.scene import (
     Scene,
     segment_distances,
 )
+from sim.surgeon import TabulatedScript
 from sim.tasks import STATE_DIM, DemoScript, Variability, check_task, make_script
 from sim.tasks import sample_initial_conditions as _sample_ics
 
@@ -538,6 +539,7 @@ class Sequencer:
         self.demo = 0
         self.placement: PlacementPath | None = None
         self._targets: tuple[np.ndarray, np.ndarray] | None = None
+        self._table: TabulatedScript | None = None  # the playing script, on its 1 ms grid
         self._t_phase = 0.0
         self._session_started = False
         self.retries = 0
@@ -656,10 +658,13 @@ class Sequencer:
         cfg, plan = self.config, self.current
         script_t = (t - self._t_phase) * cfg.speed
         duration = plan.script.duration
-        right, left = plan.script.tabulated().sample(min(script_t, duration))
+        if self._table is None or self._table.script is not plan.script:
+            self._table = plan.script.tabulated()  # the playing script's only (memory)
+        right, left = self._table.sample(min(script_t, duration))
         self._targets = (right, left)
         if script_t < duration:
             return
+        self._table = None
         out.events.append(
             Event(
                 "demo_end",

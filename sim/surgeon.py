@@ -413,11 +413,9 @@ class DemoScript:
         return np.hstack([right, left]) if self.moves_left else right
 
     def tabulated(self, dt: float = TABLE_DT) -> TabulatedScript:
-        """This script on a grid of ``dt`` (s), for sampling one time at a time (cached)."""
-        table = self.__dict__.get("_table")
-        if table is None or table.dt != dt:
-            table = self.__dict__["_table"] = TabulatedScript(self, dt)
-        return table
+        """This script on a grid of ``dt`` (s), for sampling one time at a time: a new table
+        (about 0.6 MB once every block is computed; keep it only while the script plays)."""
+        return TabulatedScript(self, dt)
 
 
 class TabulatedScript:

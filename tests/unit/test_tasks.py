@@ -613,7 +613,6 @@ def test_tabulated_script_is_the_script_within_a_tenth_of_a_micrometre(task: str
     """What the master plays one tick at a time: the script on a 1 ms grid, interpolated."""
     script = make_script(task, IC_NOMINAL, 3, Variability())
     table = script.tabulated()
-    assert script.tabulated() is table  # cached
     times = np.random.default_rng(1).uniform(0.0, script.duration, 400)
     for t in [0.0, script.duration, 0.25, 0.2505, *times]:
         for got, exact in zip(table.sample(t), script.sample(t), strict=True):
