@@ -61,8 +61,9 @@ the chain adds no systematic lag beyond a couple of ticks (generous for a loaded
 
 # -- watchdog ------------------------------------------------------------------------------
 WATCHDOG_S = 0.2
-"""The slave's watchdog in these tests, as in configs/record.toml: 50 ms trips on the
-stalls of a loaded 2-core VM before the kill (tests/integration/test_slave_node.py)."""
+"""The slave's watchdog in these tests (configs/record.toml has 0.5 s for the whole record
+system): 50 ms trips on the stalls of a loaded 2-core VM before the kill
+(tests/integration/test_slave_node.py)."""
 WATCHDOG_MARGIN_S = 0.3
 """Allowed lateness of the watchdog fault beyond WATCHDOG_S (loaded machine)."""
 REST_TOLERANCE = 1e-5
