@@ -5,8 +5,9 @@
     .venv/bin/python tools/plot_bench.py out/bench_loop.json out/bench_teleop.json --out out/
 
 Knows the loop benchmark (lateness p50/p99 per configuration, alone and beside a second
-1 kHz loop, against the 50 us aim) and the teleoperation benchmark (latency per stage against
-the 2 ms aim); writes ``<json stem>.png`` for each.
+1 kHz loop, against the 50 us aim), the teleoperation benchmark (latency per stage against
+the 2 ms aim) and the soak (``tools/bench_soak.py``: lateness and missed deadlines per loop,
+memory per node at the start and the end); writes ``<json stem>.png`` for each.
 
 ``--compare BEFORE.json AFTER.json [...] --out FIG.png`` draws the latency distributions of
 several teleoperation runs over each other (one panel per stage: the share of samples at or
@@ -42,9 +43,13 @@ def kind_of(report: dict[str, Any]) -> str:
     """``"loop"`` or ``"teleop"``; ValueError for any other report."""
     if report.get("benchmark") == "teleop" or "latency_us" in report:
         return "teleop"
+    if report.get("benchmark") == "soak" and "loops" in report:
+        return "soak"
     if "recommendation" in report and "results" in report:
         return "loop"
-    raise ValueError("not a loop or teleop benchmark report (no 'results' or 'latency_us')")
+    raise ValueError(
+        "not a loop, teleop or soak benchmark report (no 'results', 'latency_us' or 'loops')"
+    )
 
 
 def plot_loop(report: dict[str, Any], path: Path) -> Path:
@@ -91,6 +96,39 @@ def plot_teleop(report: dict[str, Any], path: Path) -> Path:
     ax.set_ylabel("latency (ms)")
     ax.set_title("teleoperation latency through both 1 kHz stages")
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_soak(report: dict[str, Any], path: Path) -> Path:
+    """Soak: lateness p50/p99/p99.9/max and the share of missed deadlines per loop, and the
+    resident memory of every node at the start and the end."""
+    plt = _pyplot()
+    loops = {n: r for n, r in report["loops"].items() if r.get("stats")}
+    fig, (ax, mem) = plt.subplots(1, 2, figsize=(10, 4.2), width_ratios=(3, 2))
+    keys = ("lateness_p50_us", "lateness_p99_us", "lateness_p999_us", "lateness_max_us")
+    width = 0.2
+    for qi, key in enumerate(keys):
+        values = [max(loops[n][key], 1.0) / 1e3 for n in loops]
+        ax.bar([i + (qi - 1.5) * width for i in range(len(loops))], values, width,
+               label=key.split("_")[1])  # fmt: skip
+    ax.set_yscale("log")
+    names = [f"{n}\n{loops[n]['miss_fraction']:.0%} missed" for n in loops]
+    ax.set_xticks(range(len(loops)), names)
+    ax.set_ylabel("tick lateness (ms)")
+    ax.legend(fontsize=8)
+    seconds = report.get("soaked_s", 0.0)
+    ax.set_title(f"soak of {seconds:.0f} s: lateness of every fixed-rate loop")
+    nodes = list(report.get("memory", {}))
+    for k, (key, label) in enumerate((("rss_start_mb", "start"), ("rss_end_mb", "end"))):
+        values = [report["memory"][n].get(key) or 0.0 for n in nodes]
+        mem.bar([i + (k - 0.5) * 0.35 for i in range(len(nodes))], values, 0.35, label=label)
+    mem.set_xticks(range(len(nodes)), nodes)
+    mem.set_ylabel("resident memory (MB)")
+    mem.set_title("memory of every node")
+    mem.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -167,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"plot_bench: {path}: {exc}", file=sys.stderr)
             status = 2
             continue
-        plot = plot_loop if kind == "loop" else plot_teleop
+        plot = {"loop": plot_loop, "teleop": plot_teleop, "soak": plot_soak}[kind]
         print(f"wrote {plot(report, args.out / f'{path.stem}.png')}")
     return status
 

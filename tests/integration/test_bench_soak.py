@@ -94,6 +94,14 @@ def test_short_soak_reports_every_figure_for_every_node(tmp_path: Path) -> None:
     heads = [line.split()[:3] for line in stdout.splitlines()]
     assert ["loop", "ticks", "overruns"] in heads and ["from", "to", "key"] in heads
     assert "speed probe" in stdout
+    # and the figure of it (tools/plot_bench.py knows the soak's JSON)
+    plot = subprocess.run(
+        [sys.executable, str(BENCH.parent / "plot_bench.py"), str(tmp_path / "soak.json"),
+         "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert plot.returncode == 0, plot.stderr
+    assert (tmp_path / "soak.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow

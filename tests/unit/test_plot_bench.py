@@ -38,7 +38,7 @@ def test_teleop_report_becomes_a_png_and_other_json_is_refused(tmp_path: Path) -
     other.write_text(json.dumps({"rows": []}))
     plot = _run(str(TOOLS / "plot_bench.py"), str(teleop), str(other), "--out", str(tmp_path))
     assert plot.returncode == 2
-    assert "other.json: not a loop or teleop benchmark report" in plot.stderr
+    assert "other.json: not a loop, teleop or soak benchmark report" in plot.stderr
     assert (tmp_path / "teleop.png").read_bytes()[:8] == PNG
 
 
