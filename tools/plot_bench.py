@@ -39,6 +39,14 @@ def _pyplot():
     return plt
 
 
+def _save(plt: Any, fig: Any, path: Path) -> Path:
+    """Lay out, write ``path`` (PNG, 110 dpi), close the figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def kind_of(report: dict[str, Any]) -> str:
     """``"loop"`` or ``"teleop"``; ValueError for any other report."""
     if report.get("benchmark") == "teleop" or "latency_us" in report:
@@ -76,10 +84,7 @@ def plot_loop(report: dict[str, Any], path: Path) -> Path:
     ax.set_ylabel("lateness (us)")
     ax.set_title(f"1 kHz loop lateness ({report['meta'].get('seconds', '?')} s per run)")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_teleop(report: dict[str, Any], path: Path) -> Path:
@@ -96,10 +101,7 @@ def plot_teleop(report: dict[str, Any], path: Path) -> Path:
     ax.set_ylabel("latency (ms)")
     ax.set_title("teleoperation latency through both 1 kHz stages")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def plot_soak(report: dict[str, Any], path: Path) -> Path:
@@ -129,10 +131,7 @@ def plot_soak(report: dict[str, Any], path: Path) -> Path:
     mem.set_ylabel("resident memory (MB)")
     mem.set_title("memory of every node")
     mem.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def distribution(report: dict[str, Any], stage: str) -> tuple[list[float], list[float]]:
@@ -175,10 +174,7 @@ def plot_compare(reports: list[dict[str, Any]], labels: list[str], path: Path) -
         ax.set_title(stage.replace("_", " "))
         ax.legend(fontsize=7, loc="lower right")
     fig.suptitle("teleoperation latency, before and after (probe: python loop ns/iteration)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:
