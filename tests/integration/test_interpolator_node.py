@@ -35,11 +35,16 @@ CENTRE = np.array([0.03, 0.0, 0.01])
 RADIUS = 0.01
 PERIOD = 1.0
 MEDIAN_TOLERANCE = 0.5e-3
-"""Median |setpoint - pose path at the setpoint's stamp| (m): the core tracks this path to
-about 0.1 mm without lag; the rest is for a loaded 2-core machine."""
+"""Median |setpoint - pose path at (the setpoint's stamp - the best delay)| (m): the core
+tracks this path to about 0.1 mm; the rest is for a loaded 2-core machine."""
 P95_TOLERANCE = 3e-3
 """95th percentile of that error (m): ticks delayed by a stall advance Ruckig by one period
 each, so the setpoint lags for a while after one (path speed 6.3 cm/s)."""
+MAX_DELAY_S = 0.02
+"""The delay of the setpoints behind the pose path that fits best, searched over 0..30 ms,
+is at most this: the pose's trip to the node, the wait for its next tick and the 5 ms
+velocity filter (a loaded CI VM: 6 ms, 0.4 mm at this speed, which the old comparison at
+zero delay counted as error)."""
 
 
 def circle(t: float) -> np.ndarray:
@@ -52,11 +57,21 @@ def _interpolator(start: Callable[..., NodeProcess], **params: object) -> NodePr
     return start("interp", "interpolator", dict(params))
 
 
-def _path_error(setpoints: list[Setpoint], t0: float) -> np.ndarray:
-    """|setpoint - circle(stamp - t0)| for each setpoint."""
+def _path_error(setpoints: list[Setpoint], t0: float, delay: float = 0.0) -> np.ndarray:
+    """|setpoint - circle(stamp - t0 - delay)| for each setpoint."""
     return np.array(
-        [np.linalg.norm(np.asarray(s.position) - circle(s.stamp_ns / 1e9 - t0)) for s in setpoints]
+        [
+            np.linalg.norm(np.asarray(s.position) - circle(s.stamp_ns / 1e9 - t0 - delay))
+            for s in setpoints
+        ]
     )
+
+
+def _best_delay(setpoints: list[Setpoint], t0: float) -> tuple[float, np.ndarray]:
+    """The delay in 0..30 ms (1 ms steps) with the lowest median path error, and that error."""
+    errors = {d: _path_error(setpoints, t0, d) for d in np.arange(0.0, 0.0305, 0.001)}
+    best = min(errors, key=lambda d: float(np.median(errors[d])))
+    return float(best), errors[best]
 
 
 def test_setpoints_follow_the_poses_and_come_to_rest_when_they_stop(
@@ -78,8 +93,10 @@ def test_setpoints_follow_the_poses_and_come_to_rest_when_they_stop(
     tracked = [s for s in list(right) if s.source == "teleop"]
     settled = [s for s in tracked if s.stamp_ns / 1e9 - streamer.t0 > 0.5]
     assert len(settled) > 1000
-    error = _path_error(settled, streamer.t0)
-    assert np.median(error) < MEDIAN_TOLERANCE, np.median(error)
+    delay, error = _best_delay(settled, streamer.t0)
+    report = f"best delay {delay * 1e3:.0f} ms: median {np.median(error) * 1e3:.3f} mm"
+    assert delay <= MAX_DELAY_S, report
+    assert np.median(error) < MEDIAN_TOLERANCE, report
     assert np.percentile(error, 95) < P95_TOLERANCE, np.percentile(error, 95)
     velocity = np.array([s.velocity for s in list(right)])
     assert np.abs(velocity).max() <= MAX_VELOCITY * (1 + 1e-9)
@@ -151,7 +168,10 @@ def test_malformed_payloads_are_counted_and_the_node_keeps_working(
     stats = bus.collect(keys.stats("interp"), Stats)
     proc = _interpolator(start, arms=["right"])
     key = keys.master_measured_cp("right")
-    pub = bus.publisher(key)
+    # Each payload is sent once and must be counted once: wait until the node's subscription
+    # is known here, and block rather than drop on a congested link (a CI run lost them).
+    pub = bus.publisher(key, block=True)
+    wait_until(lambda: pub.matching_status.matching, 10, "the interpolator's subscription")
     pub.put(b"\xc1 not msgpack")
     fields = {"v": 1, "kind": "master_pose", "seq": 0, "stamp_ns": 1, "arm": "right"}
     pub.put(msgpack.packb({**fields, "position": [0.0, float("nan"), 0.0]}))
