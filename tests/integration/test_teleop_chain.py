@@ -180,8 +180,23 @@ def stamps_s(msgs: list) -> np.ndarray:
 
 
 def rest_window(states: list[SlaveState], t_from: float) -> list[SlaveState]:
-    """The states stamped in [t_from, t_from + REST_WINDOW_S] (s)."""
-    return [s for s in states if t_from <= s.stamp_ns / 1e9 <= t_from + REST_WINDOW_S]
+    """The states stamped in [t_from, t_from + REST_WINDOW_S] (s), extended to the first
+    MIN_REST_STATES from t_from when the slave published fewer in that time (a loaded VM: 15
+    states in 0.1 s in one CI run)."""
+    since = [s for s in states if s.stamp_ns / 1e9 >= t_from]
+    within = sum(1 for s in since if s.stamp_ns / 1e9 <= t_from + REST_WINDOW_S)
+    return since[: max(within, MIN_REST_STATES)]
+
+
+def rest_window_complete(states: list[SlaveState], t_from: float) -> bool:
+    """Whether :func:`rest_window` of ``states`` from ``t_from`` is over: states after the
+    window's time and at least MIN_REST_STATES in it."""
+    window = rest_window(states, t_from)
+    return (
+        len(window) >= MIN_REST_STATES
+        and bool(states)
+        and states[-1].stamp_ns / 1e9 > t_from + REST_WINDOW_S
+    )
 
 
 def assert_at_rest(window: list[SlaveState], what: str) -> None:
@@ -311,11 +326,10 @@ def test_watchdog_stops_the_slave_when_the_interpolator_is_killed(
         t_rest = fault.stamp_ns / 1e9 + REST_SETTLE_S
         for arm in ARMS:
             wait_until(
-                lambda a=arm: any(s.stamp_ns / 1e9 > t_rest + REST_WINDOW_S
-                                  for s in list(seen.states[a])[-5:]),
+                lambda a=arm: rest_window_complete(list(seen.states[a]), t_rest),
                 5,
-                f"{arm} states after the rest window",
-            )  # fmt: skip
+                f"{arm} states over the rest window",
+            )
             after = [s for s in list(seen.states[arm]) if s.stamp_ns > fault.stamp_ns]
             assert after and all(s.operating_state == "FAULT" for s in after)
             assert_at_rest(rest_window(after, t_rest), f"{arm} after the watchdog")
@@ -340,7 +354,7 @@ def test_a_colliding_master_pose_is_refused_end_to_end(
         )
         t_hold = time.monotonic() - REST_WINDOW_S - 0.05
         wait_until(
-            lambda: list(seen.states["right"])[-1].stamp_ns / 1e9 > t_hold + REST_WINDOW_S,
+            lambda: rest_window_complete(list(seen.states["right"]), t_hold),
             5,
             "states over the hold window",
         )
