@@ -114,21 +114,25 @@ def test_restarted_interpolator_moves_the_slave_only_after_a_reset(
         t_reset = time.monotonic()
         reset = bus.publisher(Keys(bus.prefix).session_event())
         reset.put(encode(SessionEvent(event="reset", detail="test").stamped(0)))
-        wait_for(
+        enabled = wait_for(
             seen.slave_op,
             lambda m: m.state == "ENABLED" and m.stamp_ns / 1e9 > t_reset,
             5,
             "ENABLED after the reset",
         )
+        t_enabled = enabled.stamp_ns / 1e9  # a loaded VM's slave may take its reset late
 
         def moved() -> bool:
             after = _states_after(seen, "right", t_reset)
             return len(after) > 10 and float(np.ptp(positions(after), axis=0).max()) > FOLLOW_MOVE
 
         wait_until(moved, 5, "the right tip following the master after the reset")
-        assert all(
-            s.operating_state == "ENABLED" for s in _states_after(seen, "right", t_reset + 0.1)
-        )
+        not_enabled = [
+            (round(s.stamp_ns / 1e9 - t_enabled, 4), s.operating_state)
+            for s in _states_after(seen, "right", t_enabled + 0.001)
+            if s.operating_state != "ENABLED"
+        ]
+        assert not not_enabled, f"states after ENABLED (s after it, state): {not_enabled[:10]}"
         # It resumes from where the slave rests, not from where the master went meanwhile.
         for arm in ARMS:
             states = _states_after(seen, arm, t_reset)
