@@ -48,7 +48,7 @@ def _save(plt: Any, fig: Any, path: Path) -> Path:
 
 
 def kind_of(report: dict[str, Any]) -> str:
-    """``"loop"`` or ``"teleop"``; ValueError for any other report."""
+    """``"loop"``, ``"teleop"`` or ``"soak"``; ValueError for any other report."""
     if report.get("benchmark") == "teleop" or "latency_us" in report:
         return "teleop"
     if report.get("benchmark") == "soak" and "loops" in report:

@@ -46,6 +46,16 @@ def wait_until(cond: Callable[[], Any], timeout: float, what: str = "condition")
         time.sleep(0.01)
 
 
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """SIGTERM ``proc`` and wait up to ``timeout`` s; then SIGKILL it (and wait 10 s more)."""
+    proc.terminate()
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=10)
+
+
 class Bus:
     """A test-side Zenoh session: the rendezvous the nodes connect to, and an observer.
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from node_procs import REPO, free_port
+from node_procs import REPO, free_port, stop_process
 
 from runtime.bus.messages import SessionEvent, SlaveState, encode
 from runtime.recording import SessionWriter, make_session_metadata
@@ -63,7 +63,6 @@ def _red_pixels(png: bytes) -> int:
     return int(((r > 150) & (g < 110) & (b < 110)).sum())
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="no system chromium (make test installs it as root)")
 def _serve(tmp_path: Path) -> tuple[subprocess.Popen, str, int, int]:
     """``lfd view --web`` on a recorded session: the process, its URL and its two ports,
     once both listen."""
@@ -87,15 +86,6 @@ def _serve(tmp_path: Path) -> tuple[subprocess.Popen, str, int, int]:
     return proc, url, web, grpc
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    proc.terminate()
-    try:
-        proc.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=10)
-
-
 def test_the_web_viewer_is_served_on_loopback_only(tmp_path: Path) -> None:
     """The short version (no browser): both servers listen on 127.0.0.1 only, the page is the
     Rerun web viewer and it is pointed at the local gRPC proxy."""
@@ -108,10 +98,11 @@ def test_the_web_viewer_is_served_on_loopback_only(tmp_path: Path) -> None:
             page = reply.read().decode("utf-8", "replace")
         assert reply.status == 200 and "wasm" in page.lower(), page[:500]
     finally:
-        _stop(proc)
+        stop_process(proc, timeout=20)
 
 
 @pytest.mark.slow  # the software rasteriser takes 20 s idle, 100 s and more on a loaded VM
+@pytest.mark.skipif(CHROMIUM is None, reason="no system chromium (make test installs it as root)")
 def test_the_web_viewer_draws_the_3d_view(tmp_path: Path) -> None:
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (dev extra) missing")
     proc, url, web, grpc = _serve(tmp_path)
@@ -119,7 +110,7 @@ def test_the_web_viewer_draws_the_3d_view(tmp_path: Path) -> None:
         assert {a.rsplit(":", 1)[0] for a in _listeners(web) + _listeners(grpc)} == {"127.0.0.1"}
         shots = _browse(sync_api, url, tmp_path)
     finally:
-        _stop(proc)
+        stop_process(proc, timeout=20)
     assert shots, "no screenshot"
     assert _red_pixels(shots[-1]) > 100, f"3-D view not drawn; see {tmp_path}/shot.png"
 

@@ -19,7 +19,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from node_procs import free_port, wait_until
+from node_procs import free_port, stop_process, wait_until
 
 from runtime.bus.keys import Keys
 from runtime.bus.messages import Setpoint, encode
@@ -82,12 +82,7 @@ def router(tmp_path_factory: pytest.TempPathFactory) -> Any:
         assert "listening on " + endpoint in line, line
         yield endpoint, tmp_path / "certs"
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+        stop_process(proc)
 
 
 def test_only_the_interpolator_identity_publishes_setpoints(router: Any, tmp_path: Path) -> None:

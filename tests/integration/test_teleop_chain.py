@@ -57,6 +57,7 @@ MIN_STEADY_STATES = 250
 MOTION_S, and longer (up to MOTION_MAX_S) while a loaded machine's stalls leave fewer (a CI
 run had 67 % of 2 s recovering; another not 400 in 12 s)."""
 MOTION_MAX_S = 25.0
+STEADY_CHECK_S = 0.25
 BEST_DELAY_MAX_S = 0.03
 """The delay that minimises the median error (searched over 0..50 ms) is at most this:
 the chain adds no systematic lag beyond a few ticks: 4-5 ms idle, 22 ms seen with a CPU
@@ -250,9 +251,15 @@ def test_measured_tips_follow_the_master_path(bus: Bus, start: Callable[..., Nod
             return 0
         return int((~after_stalls(stamps_s(states), master_stamps(master, arm))).sum())
 
+    next_check = master.t0 + MOTION_S
+
     def enough() -> bool:
-        if time.monotonic() - master.t0 < MOTION_S:
+        # Counting goes over every state so far: do it every STEADY_CHECK_S, not at each
+        # 10 ms poll (the test's own CPU is taken from the nodes it measures).
+        nonlocal next_check
+        if time.monotonic() < next_check:
             return False
+        next_check = time.monotonic() + STEADY_CHECK_S
         return all(steady_count(arm) >= MIN_STEADY_STATES for arm in ARMS)
 
     try:
