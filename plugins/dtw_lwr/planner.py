@@ -144,19 +144,19 @@ class DTWLWRPlanner(Planner):
         by leave-one-out over the training demonstrations (:mod:`.tuning`): the plan is
         ``mean_i + c_i (eq11_i - mean_i)``, so the initial condition weighs where it predicts
         the motion (the start) and not where it only adds noise. False: eq. 11 at every step.
-    anchor : bool or "cv", default False
+    anchor : bool or "cv", default "cv"
         With ``blend``, shrink the covariance term towards the kernel-weighted mean of the
         demonstrations' displacements from their starts, added to eq. 11's start
         (:func:`.tuning.anchored_base`), instead of towards the kernel-weighted mean: the
         start stays where the initial condition puts it and the rest of the motion falls
         back to the mean motion from there (the touch comes back to where it started).
-        ``"cv"``: whichever of the two has the lower leave-one-out error. Stored as
-        ``anchor_``. On the emulated touch (5 seeds x 9 folds) ``"cv"`` turns 31 successes
-        as planned into 38 (45 as executed, after the executive's contact clearance, against
-        37): the return comes back to the true start. On letters2d ``"cv"`` keeps the
-        benchmark's figures (median 0.451 against 0.449, worst letter F 3.6 % above the
-        mean; ``True``: W 5.5 %) but the plan's start moves off the given start point (C:
-        1.1 % of the span on one fold, against < 0.5 %), so it is not the default yet.
+        That start has its own regularisation ``start_reg_`` (:func:`.tuning.start_regs`),
+        so a strong shrinkage of the motion does not pull the start off the given start
+        point. ``"cv"``: whichever of the two has the lower leave-one-out error. Stored as
+        ``anchor_``. On the emulated touch (5 seeds x 9 folds) it turns 31 successes as
+        planned into 38 (45 as executed, after the executive's contact clearance, against
+        37): every return comes back within tolerance. On letters2d it keeps the
+        benchmark's figures (median 0.448, worst letter F 3.6 % above the mean).
     condition : bool, default False
         In step 3, align each demonstration with the reference plus what its initial
         condition predicts (the per-step affine fit of the current round,
@@ -199,6 +199,9 @@ class DTWLWRPlanner(Planner):
         Per-step shrinkage c_i of the covariance term (ones without ``blend``).
     anchor_ : bool
         Whether the shrinkage is anchored at eq. 11's start.
+    start_reg_ : float
+        Regularisation of that start (:func:`.tuning.start_regs`; ``reg_`` without
+        ``anchor_``).
     n_iter_ : int
         Rounds of steps 2-3 performed.
     converged_ : bool
@@ -267,6 +270,7 @@ class DTWLWRPlanner(Planner):
         "affine_": "float[1+K,n_steps*D+M]",
         "ones_": "float[M]",
         "anchor_": "bool",
+        "start_reg_": "float",
     }
 
     def __init__(
@@ -286,7 +290,7 @@ class DTWLWRPlanner(Planner):
         sign: str = "plus",
         blend: bool = True,
         condition: bool = False,
-        anchor: bool | str = False,
+        anchor: bool | str = "cv",
     ) -> None:
         self.n_steps = check_number("n_steps", n_steps, low=3, high=MAX_STEPS, integer=True)
         self.d = check_choice("d", d, ("cv", "diameter"), low_open=True)
@@ -383,7 +387,9 @@ class DTWLWRPlanner(Planner):
         self.slope_ = slope * self.blend_flat_
         if self.anchor_:  # shrink towards the mean displacement from eq. 11's start
             n_dims = self.lwr_states_.shape[2]
-            start = np.tile(slope[:, :n_dims], self.n_steps)
+            _, _, _, precision0 = kernel_terms(ics, np.ones(ics.shape[0]), self.start_reg_)
+            gain0 = SIGNS[self.sign] / ics.shape[0] * (self.centred_ @ precision0)
+            start = np.tile(gain0.T @ flat[:, :n_dims], self.n_steps)
             self.slope_ += (1.0 - self.blend_flat_) * start
         m = ics.shape[0]
         self.affine_ = np.block(
@@ -409,11 +415,12 @@ class DTWLWRPlanner(Planner):
             self.cv_d_grid_, self.cv_reg_grid_ = np.zeros(0), np.zeros(0)
             self.cv_errors_ = np.zeros((0, 0))
             self.blend_ = np.ones(self.lwr_states_.shape[1])
-            self.anchor_ = False
+            self.anchor_, self.start_reg_ = False, self.reg_
             return
         sign = SIGNS[self.sign]
         cv = cross_validate(ics, self.lwr_states_, d_grid, reg_grid, sign, self.blend, self.anchor)
         self.d_, self.reg_, self.blend_, self.anchor_ = cv.d, cv.reg, cv.blend, cv.anchor
+        self.start_reg_ = cv.start_reg
         self.cv_d_grid_, self.cv_reg_grid_, self.cv_errors_ = cv.d_grid, cv.reg_grid, cv.errors
 
     @staticmethod
@@ -437,6 +444,7 @@ class DTWLWRPlanner(Planner):
             "cv_errors": np.where(np.isfinite(self.cv_errors_), self.cv_errors_, -1.0).tolist(),
             "blend_start_end": [float(self.blend_[0]), float(self.blend_[-1])],
             "anchor": bool(self.anchor_),
+            "start_reg": float(self.start_reg_),
             "n_iter": int(self.n_iter_),
             "converged": bool(self.converged_),
             "dropped": list(self.dropped_),
@@ -503,7 +511,9 @@ class DTWLWRPlanner(Planner):
             rows = pair @ self.lwr_states_.reshape(m, n_steps * n_dims)
             flat = rows[1] * self.blend_flat_  # c_i repeated over the D columns of step i
             if self.anchor_:  # (1 - c_i) times eq. 11's start minus the mean's start
-                flat.reshape(n_steps, n_dims)[:] += np.outer(1.0 - self.blend_, rows[1][:n_dims])
+                w0 = lwr_weights(ics, h, query, self.start_reg_, SIGNS[self.sign]) - pair[0]
+                start = w0 @ self.lwr_states_[:, 0, :]
+                flat.reshape(n_steps, n_dims)[:] += np.outer(1.0 - self.blend_, start)
             flat += rows[0]
             weights = pair[0] + pair[1]
             duration = float(h @ self.durations_) / n_in

@@ -80,6 +80,10 @@ class CVResult:
         blending).
     anchor : bool
         Whether the shrinkage is anchored at eq. 11's start (:func:`anchored_base`).
+    start_reg : float
+        With ``anchor``, the regularisation of that start: the one of the grid whose eq. 11
+        predicts the held-out starts best at the chosen radius (:func:`start_regs`); else
+        ``reg``.
     """
 
     d_grid: np.ndarray
@@ -89,6 +93,7 @@ class CVResult:
     reg: float
     blend: np.ndarray
     anchor: bool = False
+    start_reg: float = 0.0
 
 
 def pairwise_distances(initial_conditions: np.ndarray) -> np.ndarray:
@@ -253,26 +258,50 @@ def blend_curves(
     return smooth_steps(np.clip(c, 0.0, 1.0), sigma)
 
 
-def anchored_base(means: np.ndarray, plans: np.ndarray) -> np.ndarray:
-    """The kernel-weighted mean re-anchored at eq. 11's start: ``mean_i - mean_0 + plan_0``.
+def anchored_base(means: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """The kernel-weighted mean re-anchored at eq. 11's start: ``mean_i - mean_0 + start``.
 
-    Eq. 11 is linear in the states, so this is the kernel-weighted mean of the
-    displacements ``xi^j_i - xi^j_0`` added to eq. 11 of the starts: shrinking the
-    covariance term towards it keeps the start eq. 11 predicts (where the initial condition
-    says most) while later steps fall back to the mean *motion* from there, e.g. the return
-    of a touch to where it started rather than to the mean of the demonstrations' ends.
+    Eq. 11 is linear in the states, so with ``start`` eq. 11 at step 0 this is the
+    kernel-weighted mean of the displacements ``xi^j_i - xi^j_0`` added to eq. 11 of the
+    starts: shrinking the covariance term towards it keeps the start eq. 11 predicts (where
+    the initial condition says most) while later steps fall back to the mean *motion* from
+    there, e.g. the return of a touch to where it started rather than to the mean of the
+    demonstrations' ends.
 
     Parameters
     ----------
     means : ndarray of shape (..., N, D)
-    plans : ndarray of shape (..., N, D)
-        Broadcastable against ``means``.
+    starts : ndarray of shape (..., 1, D)
+        Eq. 11 at step 0, broadcastable against ``means``.
 
     Returns
     -------
     base : ndarray of the broadcast shape
     """
-    return means - means[..., :1, :] + plans[..., :1, :]
+    return means - means[..., :1, :] + starts
+
+
+def start_regs(plans: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """For every radius, the regularisation whose eq. 11 predicts the held-out starts best.
+
+    The start is where the initial condition says most (on letters2d it *is* the start
+    point), and the regularisation chosen for the whole motion can be large enough to pull
+    it towards the mean start (0.3 on letter C moves it 1 % of the letter's size); the
+    anchored start therefore has its own.
+
+    Parameters
+    ----------
+    plans : ndarray of shape (M, A, B, N, D)
+        Eq. 11 of every fold and pair (NaN where the kernel is empty).
+    states : ndarray of shape (M, N, D)
+
+    Returns
+    -------
+    b0 : ndarray of shape (A,)
+        Index into the regularisation grid for every radius (ties to the larger).
+    """
+    errors = np.linalg.norm(plans[..., 0, :] - states[:, None, None, 0, :], axis=-1)
+    return np.argmin(np.where(np.isnan(errors), np.inf, errors).mean(axis=0), axis=1)
 
 
 def cross_validate(
@@ -338,8 +367,12 @@ def _choose(
 ) -> CVResult:
     """Blend the fold plans (anchored or not), score them and pick the pair."""
     n_steps = states.shape[1]
+    b0 = start_regs(plans, states) if anchor else None
     if blend:
-        base = anchored_base(means[:, :, None], plans) if anchor else means[:, :, None]
+        base = means[:, :, None]
+        if b0 is not None:
+            starts = plans[:, np.arange(d_grid.shape[0]), b0, :1, :]  # (M, A, 1, D)
+            base = anchored_base(base, starts[:, :, None])
         curves = blend_curves(base, plans, states, BLEND_SMOOTHING * (n_steps - 1))
         plans = base + curves[None, ..., None] * (plans - base)
     else:
@@ -348,8 +381,16 @@ def _choose(
     per_fold = np.where(np.isnan(per_fold), np.inf, per_fold)  # (M, A, B)
     a, b = one_standard_error(per_fold)
     errors = per_fold.mean(axis=0)
+    start_reg = float(reg_grid[b if b0 is None else b0[a]])
     return CVResult(
-        d_grid, reg_grid, errors, float(d_grid[a]), float(reg_grid[b]), curves[a, b], anchor
+        d_grid,
+        reg_grid,
+        errors,
+        float(d_grid[a]),
+        float(reg_grid[b]),
+        curves[a, b],
+        anchor,
+        start_reg,
     )
 
 

@@ -91,7 +91,7 @@ def test_registered_with_its_defaults() -> None:
         "sign": "plus",
         "blend": True,
         "condition": False,
-        "anchor": False,
+        "anchor": "cv",
     }
 
 
@@ -400,7 +400,6 @@ def test_letters_leave_one_out(letters_dir: Path, letter: str) -> None:
     for k in range(len(demos)):
         planner = DTWLWRPlanner().fit(demos[:k] + demos[k + 1 :])
         traj = planner.plan(pos[k, 0])
-        assert planner.blend_[0] > 0.95  # the start point is where a letter starts
         assert traj.diagnostics["n_in_kernel"] >= 1
         assert np.linalg.norm(traj.states[0] - pos[k, 0]) < 5e-3 * span
         errors.append(curve_distance(traj.states, pos[k]))

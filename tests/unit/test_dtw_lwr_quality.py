@@ -97,7 +97,7 @@ def test_the_alignment_converges_on_the_three_tasks_without_drift(task: str) -> 
 def test_the_grid_spans_the_mean_and_nearest_and_the_choice_loses_to_neither(
     letter_c: list[Demonstration],
 ) -> None:
-    planner = DTWLWRPlanner().fit(letter_c)
+    planner = DTWLWRPlanner(anchor=False).fit(letter_c)
     ics, states = planner.initial_conditions_, planner.lwr_states_
     m = ics.shape[0]
     assert planner.cv_reg_grid_[0] == REG_MEAN
@@ -117,6 +117,12 @@ def test_the_grid_spans_the_mean_and_nearest_and_the_choice_loses_to_neither(
     assert chosen <= planner.cv_errors_[0, 0]
     assert chosen <= 1.2 * planner.cv_errors_[-1].min()
     assert planner.cv_errors_[-1].min() > planner.cv_errors_.min()  # small d is not best
+    # The default also tries the shrinkage anchored at eq. 11's start, and keeps whichever
+    # of the two has the lower error: it does not lose to the mean either.
+    default = DTWLWRPlanner().fit(letter_c)
+    a = int(np.flatnonzero(default.cv_d_grid_ == default.d_)[0])
+    b = int(np.flatnonzero(default.cv_reg_grid_ == default.reg_)[0])
+    assert default.cv_errors_[a, b] <= chosen <= np.mean(loo_mean)
 
 
 def test_tuned_values_and_the_curve_are_saved_and_loaded(
@@ -144,10 +150,22 @@ def test_the_plan_starts_at_the_start_point_it_is_given(letter_c: list[Demonstra
     planner = DTWLWRPlanner().fit(letter_c[1:])
     start = letter_c[0].initial_condition
     traj = planner.plan(start)
-    assert planner.blend_[0] > 0.95 and planner.blend_.min() < planner.blend_[0]
     assert np.linalg.norm(traj.states[0] - start) < 0.05  # tablet units; letters span ~15
     mean_start = planner.lwr_states_[:, 0].mean(axis=0)
     assert np.linalg.norm(traj.states[0] - start) < 0.2 * np.linalg.norm(mean_start - start)
+
+
+def test_the_anchored_start_has_its_own_regularisation(letter_c: list[Demonstration]) -> None:
+    # Letter C's motion is best shrunk strongly (reg 0.3), which would pull the anchored start
+    # 1 % of the letter's size towards the mean start; the start keeps the best of its own.
+    planner = DTWLWRPlanner(anchor=True).fit(letter_c[:12] + letter_c[13:])
+    assert planner.anchor_ and planner.start_reg_ < planner.reg_
+    start = letter_c[12].initial_condition
+    span = float(np.ptp(np.concatenate([d.states for d in letter_c]), axis=0).max())
+    shrunk = DTWLWRPlanner(anchor=True, reg=planner.reg_).fit(letter_c[:12] + letter_c[13:])
+    own = np.linalg.norm(planner.plan(start).states[0] - start) / span
+    assert own < 0.005 < np.linalg.norm(shrunk.plan(start).states[0] - start) / span
+    assert planner.fit_report()["start_reg"] == planner.start_reg_
 
 
 # -- fast plan, same result -----------------------------------------------------------------
@@ -160,19 +178,21 @@ def test_kernel_precision_is_the_regularised_inverse() -> None:
     np.testing.assert_array_equal(kernel_precision(np.zeros((2, 2)), 0.1), 0.0)
 
 
+@pytest.mark.parametrize("reg", [1e-3, "cv"])
 @pytest.mark.parametrize("anchor", [True, False])
 @pytest.mark.parametrize("d", ["diameter", 0.015])
-def test_the_plan_is_eq_11_shrunk_per_step(d: float | str, anchor: bool) -> None:
+def test_the_plan_is_eq_11_shrunk_per_step(d: float | str, anchor: bool, reg: float | str) -> None:
     demos = make_linear_demos(n_demos=8, seed=2)
-    planner = DTWLWRPlanner(n_steps=90, d=d, reg=1e-3, anchor=anchor).fit(demos)
+    planner = DTWLWRPlanner(n_steps=90, d=d, reg=reg, anchor=anchor).fit(demos)
     for query in (demos[0].initial_condition + 0.002, planner.initial_conditions_.mean(axis=0)):
         traj = planner.plan(query)
         h = box_kernel(planner.initial_conditions_, query, planner.d_)
         w = lwr_weights(planner.initial_conditions_, h, query, planner.reg_)
         mean = np.einsum("j,jnd->nd", h / h.sum(), planner.lwr_states_)
         eq11 = np.einsum("j,jnd->nd", w, planner.lwr_states_)
-        if anchor:  # towards the mean displacement from eq. 11's start
-            mean = mean - mean[0] + eq11[0]
+        if anchor:  # towards the mean displacement from eq. 11's start (its own reg)
+            w0 = lwr_weights(planner.initial_conditions_, h, query, planner.start_reg_)
+            mean = mean - mean[0] + w0 @ planner.lwr_states_[:, 0]
         expected = mean + planner.blend_[:, None] * (eq11 - mean)
         np.testing.assert_allclose(traj.states, expected, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(traj.diagnostics["weights"], w, rtol=1e-10, atol=1e-12)
