@@ -279,11 +279,14 @@ def letters_table(results: dict[str, Any]) -> str:
 
 def tuning_table(results: dict[str, Any]) -> str:
     """What self-tuning planners chose at ``fit`` (``Trial.fit``), over the held-out trials:
-    median d and reg, alignment rounds, demonstrations dropped, and the cross-validation
-    curve of the first trial (rows d, columns reg; mean leave-one-out error, metres)."""
+    median d and reg, the frame and the anchoring chosen (trials that chose the object
+    frame, the anchored shrinkage), alignment rounds, demonstrations dropped, and the
+    cross-validation curve of the first trial (rows d, columns reg; mean leave-one-out
+    error, metres)."""
     lines = [
-        "| task | planner | d (median) | reg (median) | rounds (max) | converged | dropped |",
-        "|---|---|---:|---:|---:|---:|---:|",
+        "| task | planner | d (median) | reg (median) | object frame | anchored "
+        "| rounds (max) | converged | dropped |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     curves = []
     for task, per_planner in results.items():
@@ -294,6 +297,8 @@ def tuning_table(results: dict[str, Any]) -> str:
             lines.append(
                 f"| {task} | {name} | {np.median([f['d'] for f in fits]):.4g} "
                 f"| {np.median([f['reg'] for f in fits]):.3g} "
+                f"| {sum(f.get('frame') == 'object' for f in fits)}/{len(fits)} "
+                f"| {sum(bool(f.get('anchor')) for f in fits)}/{len(fits)} "
                 f"| {max(f['n_iter'] for f in fits)} "
                 f"| {sum(f['converged'] for f in fits)}/{len(fits)} "
                 f"| {sum(len(f['dropped']) for f in fits)} |"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Sequence
@@ -13,6 +14,7 @@ from runtime.planning import (
     MAX_STEPS,
     Demonstration,
     Planner,
+    PlanningError,
     Trajectory,
     check_number,
     validate_demonstrations,
@@ -71,6 +73,28 @@ def smooth_demonstrations(normalised: np.ndarray, bandwidth: float) -> np.ndarra
     ramp = np.linspace(0.0, 1.0, n)[:, None]
     smoothed += (1.0 - ramp) * (columns[0] - smoothed[0]) + ramp * (columns[-1] - smoothed[-1])
     return smoothed.reshape(n, m, d).transpose(1, 0, 2).copy()
+
+
+FRAMES = ("cv", "absolute", "object")
+"""Values of ``frame``: chosen by leave-one-out, the states as given, or the object frame."""
+
+
+def object_origins(demos: Sequence[Demonstration]) -> np.ndarray:
+    """Where eq. 12's initial condition points: ``xi^j(0)[:K] + xi_ini^j``, shape (M, K).
+
+    With the initial condition the object's position relative to the instrument's start
+    (eq. 12: the left tip minus the right tip), this is the object's position: the left tip.
+    """
+    return np.stack(
+        [d.states[0, : d.initial_condition.shape[0]] + d.initial_condition for d in demos]
+    )
+
+
+def in_object_frame(demo: Demonstration, origin: np.ndarray) -> Demonstration:
+    """``demo`` with its first K state columns measured from ``origin`` (K,)."""
+    states = demo.states.copy()
+    states[:, : origin.shape[0]] -= origin
+    return Demonstration(demo.t, states, demo.initial_condition, demo.metadata)
 
 
 class DTWLWRPlanner(Planner):
@@ -164,6 +188,19 @@ class DTWLWRPlanner(Planner):
         condition are aligned by their shape, not by their offset. False: one reference for
         all, the printed Algorithm 1 (on the emulated touch it turns 31 of 45 leave-one-out
         successes over 5 seeds into 33; not the default until letters2d is re-checked).
+    frame : {"cv", "absolute", "object"}, default "cv"
+        The frame the first K state columns are learned in. ``"absolute"``: as given (the
+        paper, eq. 13). ``"object"``: measured from where eq. 12's initial condition points,
+        ``xi^j(0)[:K] + xi_ini^j`` (:func:`object_origins`; the left tip, when the initial
+        condition is the left tip minus the right tip): every step of alignment and LWR runs
+        on the demonstrations in that frame, and a plan adds back eq. 11 of the origins
+        (regularisation ``origin_reg_``, chosen like ``start_reg_``). In the object's frame
+        the touch's contact is the same point for every demonstration, so the plan cannot
+        cut the corner a weighted sum of absolute paths cuts when they wind around the
+        shaft from different sides (emulated tasks, 5 seeds x 9 folds: touch 38 -> 45 of 45
+        leave-one-out successes as planned). Needs K <= D. ``"cv"``: both, and the one with
+        the lower leave-one-out error (the error of the origin's prediction included);
+        ``"absolute"`` when nothing is tuned. Stored as ``frame_``.
 
     Attributes
     ----------
@@ -202,6 +239,15 @@ class DTWLWRPlanner(Planner):
     start_reg_ : float
         Regularisation of that start (:func:`.tuning.start_regs`; ``reg_`` without
         ``anchor_``).
+    frame_ : str
+        ``"absolute"`` or ``"object"``: the frame of ``normalised_``, ``lwr_states_`` and
+        ``reference_``.
+    origins_ : ndarray of shape (M, K)
+        :func:`object_origins` of the demonstrations learned from (zeros when K > D).
+    origin_reg_ : float
+        Regularisation of eq. 11 of the origins (object frame).
+    cv_score_ : float
+        Mean leave-one-out error of the chosen configuration (-1 without cross-validation).
     n_iter_ : int
         Rounds of steps 2-3 performed.
     converged_ : bool
@@ -271,6 +317,10 @@ class DTWLWRPlanner(Planner):
         "ones_": "float[M]",
         "anchor_": "bool",
         "start_reg_": "float",
+        "frame_": "str",
+        "origins_": "float[M,K]",
+        "origin_reg_": "float",
+        "cv_score_": "float",
     }
 
     def __init__(
@@ -291,6 +341,7 @@ class DTWLWRPlanner(Planner):
         blend: bool = True,
         condition: bool = False,
         anchor: bool | str = "cv",
+        frame: str = "cv",
     ) -> None:
         self.n_steps = check_number("n_steps", n_steps, low=3, high=MAX_STEPS, integer=True)
         self.d = check_choice("d", d, ("cv", "diameter"), low_open=True)
@@ -324,6 +375,9 @@ class DTWLWRPlanner(Planner):
         if not (isinstance(anchor, bool) or anchor == "cv"):
             raise ValueError(f"parameter anchor: expected true, false or 'cv', got {anchor!r}")
         self.condition, self.anchor = condition, anchor
+        if frame not in FRAMES:
+            raise ValueError(f"parameter frame: expected one of {', '.join(FRAMES)}, got {frame!r}")
+        self.frame = frame
 
     def fit(self, demos: Sequence[Demonstration]) -> Self:
         """Time-normalise the demonstrations, tune the kernel, store what planning needs.
@@ -341,9 +395,41 @@ class DTWLWRPlanner(Planner):
         ------
         PlanningError
             For fewer than two demonstrations, mismatched dimensions, fewer than two that
-            can be aligned, or (``strict``) one that cannot be aligned (naming it).
+            can be aligned, (``strict``) one that cannot be aligned (naming it), or
+            ``frame="object"`` with an initial condition longer than the state.
         """
         validate_demonstrations(demos, min_demos=2)
+        frames = self._frames(demos)
+        if len(frames) == 1:
+            return self._fit_in(demos, frames[0])
+        fits = [copy.copy(self)._fit_in(demos, frame) for frame in frames]
+        best = min(fits, key=lambda fit: fit.cv_score_)
+        for key, value in vars(best).items():
+            if key.endswith("_") and not key.startswith("_"):
+                setattr(self, key, value)
+        return self
+
+    def _frames(self, demos: Sequence[Demonstration]) -> list[str]:
+        """The frames to fit in: ``frame``, or both for ``"cv"`` when the object frame
+        exists (K <= D) and the cross-validation runs (something is tuned)."""
+        k, d = demos[0].initial_condition.shape[0], demos[0].states.shape[1]
+        if self.frame == "object" and k > d:
+            raise PlanningError(
+                f"frame='object': the initial condition has {k} values and the state {d}; "
+                "the object frame needs K <= D"
+            )
+        tuned = self.d == "cv" or self.reg == "cv" or self.blend
+        if self.frame != "cv":
+            return [self.frame]
+        return ["absolute", "object"] if k <= d and tuned and len(demos) >= 3 else ["absolute"]
+
+    def _fit_in(self, demos: Sequence[Demonstration], frame: str) -> Self:
+        """:meth:`fit` in one frame."""
+        self.frame_ = frame
+        k, d = demos[0].initial_condition.shape[0], demos[0].states.shape[1]
+        self.origins_ = object_origins(demos) if k <= d else np.zeros((len(demos), k))
+        if frame == "object":
+            demos = [in_object_frame(d, o) for d, o in zip(demos, self.origins_, strict=True)]
         result = align(
             demos,
             n_steps=self.n_steps,
@@ -359,6 +445,7 @@ class DTWLWRPlanner(Planner):
         )
         kept = [demos[j] for j in result.kept]
         ics = np.stack([demo.initial_condition for demo in kept])
+        self.origins_ = self.origins_[result.kept]
         self.reference_ = result.reference
         self.paths_ = result.paths
         self.tau_ = result.tau
@@ -391,6 +478,8 @@ class DTWLWRPlanner(Planner):
             gain0 = SIGNS[self.sign] / ics.shape[0] * (self.centred_ @ precision0)
             start = np.tile(gain0.T @ flat[:, :n_dims], self.n_steps)
             self.slope_ += (1.0 - self.blend_flat_) * start
+        if self.frame_ == "object":  # add eq. 11 of the origins back to the first K columns
+            self._add_origin(ics, flat.shape[1] // self.n_steps)
         m = ics.shape[0]
         self.affine_ = np.block(
             [[self.mean_flat_, np.full(m, 1.0 / m)], [self.slope_, self.gain_.T]]
@@ -415,13 +504,29 @@ class DTWLWRPlanner(Planner):
             self.cv_d_grid_, self.cv_reg_grid_ = np.zeros(0), np.zeros(0)
             self.cv_errors_ = np.zeros((0, 0))
             self.blend_ = np.ones(self.lwr_states_.shape[1])
-            self.anchor_, self.start_reg_ = False, self.reg_
+            self.anchor_, self.start_reg_, self.origin_reg_ = False, self.reg_, self.reg_
+            self.cv_score_ = -1.0  # no cross-validation
             return
         sign = SIGNS[self.sign]
-        cv = cross_validate(ics, self.lwr_states_, d_grid, reg_grid, sign, self.blend, self.anchor)
+        origins = self.origins_ if self.frame_ == "object" else None
+        cv = cross_validate(
+            ics, self.lwr_states_, d_grid, reg_grid, sign, self.blend, self.anchor, origins
+        )
         self.d_, self.reg_, self.blend_, self.anchor_ = cv.d, cv.reg, cv.blend, cv.anchor
-        self.start_reg_ = cv.start_reg
+        self.start_reg_, self.origin_reg_, self.cv_score_ = cv.start_reg, cv.origin_reg, cv.score
         self.cv_d_grid_, self.cv_reg_grid_, self.cv_errors_ = cv.d_grid, cv.reg_grid, cv.errors
+
+    def _add_origin(self, ics: np.ndarray, n_dims: int) -> None:
+        """Fold eq. 11 of the origins (all-in kernel, ``origin_reg_``) into ``mean_flat_``
+        and ``slope_``: the plan stays one affine map of the query."""
+        m, k = ics.shape
+        _, _, _, precision = kernel_terms(ics, np.ones(m), self.origin_reg_)
+        gain = SIGNS[self.sign] / m * (self.centred_ @ precision)
+        pad = np.zeros((1 + k, n_dims))
+        pad[0, :k] = self.origins_.mean(axis=0)
+        pad[1:, :k] = gain.T @ self.origins_
+        self.mean_flat_ = self.mean_flat_ + np.tile(pad[0], self.n_steps)
+        self.slope_ = self.slope_ + np.tile(pad[1:], self.n_steps)
 
     @staticmethod
     def _all_in_kernel(ics: np.ndarray, query: np.ndarray, d: float) -> bool:
@@ -445,6 +550,8 @@ class DTWLWRPlanner(Planner):
             "blend_start_end": [float(self.blend_[0]), float(self.blend_[-1])],
             "anchor": bool(self.anchor_),
             "start_reg": float(self.start_reg_),
+            "frame": self.frame_,
+            "origin_reg": float(self.origin_reg_),
             "n_iter": int(self.n_iter_),
             "converged": bool(self.converged_),
             "dropped": list(self.dropped_),
@@ -515,6 +622,9 @@ class DTWLWRPlanner(Planner):
                 start = w0 @ self.lwr_states_[:, 0, :]
                 flat.reshape(n_steps, n_dims)[:] += np.outer(1.0 - self.blend_, start)
             flat += rows[0]
+            if self.frame_ == "object":  # back from the object frame: eq. 11 of the origins
+                w_o = lwr_weights(ics, h, query, self.origin_reg_, SIGNS[self.sign])
+                flat.reshape(n_steps, n_dims)[:, :k] += w_o @ self.origins_
             weights = pair[0] + pair[1]
             duration = float(h @ self.durations_) / n_in
         times = self.phase_ * duration
@@ -541,8 +651,9 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
     common time step (``time_mode="common_step"``), no re-centring, no smoothing of the
     time maps or of the demonstrations, one reference for all (``condition=False``), the
     fixed radius ``d="diameter"``, no regularisation (``reg=0``: the pseudo-inverse) and no
-    per-step shrinkage (``blend=False``, ``anchor=False``). The parameters
-    are those of :class:`DTWLWRPlanner`, with these defaults.
+    per-step shrinkage (``blend=False``, ``anchor=False``), the states as given
+    (``frame="absolute"``). The parameters are those of :class:`DTWLWRPlanner`, with these
+    defaults.
     """
 
     name = "dtw_lwr_literal"
@@ -565,6 +676,7 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
         blend: bool = False,
         condition: bool = False,
         anchor: bool | str = False,
+        frame: str = "absolute",
     ) -> None:
         super().__init__(
             n_steps=n_steps,
@@ -583,4 +695,5 @@ class LiteralDTWLWRPlanner(DTWLWRPlanner):
             blend=blend,
             condition=condition,
             anchor=anchor,
+            frame=frame,
         )

@@ -35,7 +35,7 @@ three demonstrations that lose to the mean on the held-out ones).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -84,6 +84,9 @@ class CVResult:
         With ``anchor``, the regularisation of that start: the one of the grid whose eq. 11
         predicts the held-out starts best at the chosen radius (:func:`start_regs`); else
         ``reg``.
+    origin_reg : float
+        With ``origins`` (the object frame), the regularisation of the origin's eq. 11,
+        chosen the same way; else ``reg``.
     """
 
     d_grid: np.ndarray
@@ -94,6 +97,12 @@ class CVResult:
     blend: np.ndarray
     anchor: bool = False
     start_reg: float = 0.0
+    origin_reg: float = 0.0
+
+    @property
+    def score(self) -> float:
+        """Mean leave-one-out error of the chosen pair."""
+        return float(self.errors[_index(self)])
 
 
 def pairwise_distances(initial_conditions: np.ndarray) -> np.ndarray:
@@ -312,6 +321,7 @@ def cross_validate(
     sign: float = 1.0,
     blend: bool = True,
     anchor: bool | str = False,
+    origins: np.ndarray | None = None,
 ) -> CVResult:
     """Leave-one-out over the training demonstrations for every (d, reg) of the grids.
 
@@ -330,6 +340,11 @@ def cross_validate(
         Shrink towards the kernel-weighted mean *displacement from the start*, added to eq.
         11's start (:func:`anchored_base`), instead of towards the kernel-weighted mean;
         ``"cv"``: both, and the one with the lower leave-one-out error at its chosen pair.
+    origins : ndarray of shape (M, K), optional
+        In the object frame, where each demonstration's first K state columns were measured
+        from (:func:`~plugins.dtw_lwr.planner.object_origins`): a plan adds eq. 11 of the
+        origins back, so every fold's error includes the error of that prediction
+        (:func:`origin_offsets`).
 
     Returns
     -------
@@ -345,9 +360,52 @@ def cross_validate(
     plans = np.stack([f[1] for f in folds])  # (M, A, B, N, D)
     if not blend:
         anchor = False
+    offsets, b_origin = origin_offsets(origins, d_grid, reg_grid, sign, states.shape[2])
     choices = [False, True] if anchor == "cv" else [bool(anchor)]
-    results = [_choose(means, plans, states, d_grid, reg_grid, blend, a) for a in choices]
-    return min(results, key=lambda r: float(r.errors[_index(r)]))
+    results = [_choose(means, plans, states, d_grid, reg_grid, blend, a, offsets) for a in choices]
+    best = min(results, key=lambda r: r.score)
+    a = _index(best)[0]
+    origin_reg = best.reg if b_origin is None else float(reg_grid[b_origin[a]])
+    return replace(best, origin_reg=origin_reg)
+
+
+def origin_offsets(
+    origins: np.ndarray | None,
+    d_grid: np.ndarray,
+    reg_grid: np.ndarray,
+    sign: float,
+    n_dims: int,
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Leave-one-out error of eq. 11 of the origins, to add to every fold's plan.
+
+    Parameters
+    ----------
+    origins : ndarray of shape (M, K) or None
+    d_grid, reg_grid : ndarray of shape (A,) and (B,)
+    sign : float
+    n_dims : int
+        D, the state dimension (>= K): the offsets are zero beyond the first K columns.
+
+    Returns
+    -------
+    offsets : ndarray of shape (M, A, D) or None
+        Predicted minus true origin of every fold, at every radius with its own best
+        regularisation (:func:`start_regs`); NaN where the kernel is empty.
+    b_origin : ndarray of shape (A,) or None
+        That regularisation's index per radius.
+    """
+    if origins is None:
+        return None, None
+    targets = origins[:, None, :]  # (M, 1, K): a one-step "trajectory"
+    folds = [
+        fold_plans(origins, targets, j, d_grid, reg_grid, sign)[1] for j in range(origins.shape[0])
+    ]
+    plans = np.stack(folds)  # (M, A, B, 1, K)
+    b_origin = start_regs(plans, targets)
+    predicted = plans[:, np.arange(d_grid.shape[0]), b_origin, 0, :]  # (M, A, K)
+    offsets = np.zeros((origins.shape[0], d_grid.shape[0], n_dims))
+    offsets[..., : origins.shape[1]] = predicted - origins[:, None, :]
+    return offsets, b_origin
 
 
 def _index(result: CVResult) -> tuple[int, int]:
@@ -364,8 +422,10 @@ def _choose(
     reg_grid: np.ndarray,
     blend: bool,
     anchor: bool,
+    offsets: np.ndarray | None = None,
 ) -> CVResult:
-    """Blend the fold plans (anchored or not), score them and pick the pair."""
+    """Blend the fold plans (anchored or not), score them and pick the pair (with
+    ``offsets`` (M, A, D), the origin's error of every fold added at every step)."""
     n_steps = states.shape[1]
     b0 = start_regs(plans, states) if anchor else None
     if blend:
@@ -377,7 +437,10 @@ def _choose(
         plans = base + curves[None, ..., None] * (plans - base)
     else:
         curves = np.ones((d_grid.shape[0], reg_grid.shape[0], n_steps))
-    per_fold = np.linalg.norm(plans - states[:, None, None], axis=-1).mean(axis=-1)
+    residual = plans - states[:, None, None]
+    if offsets is not None:
+        residual = residual + offsets[:, :, None, None, :]
+    per_fold = np.linalg.norm(residual, axis=-1).mean(axis=-1)
     per_fold = np.where(np.isnan(per_fold), np.inf, per_fold)  # (M, A, B)
     a, b = one_standard_error(per_fold)
     errors = per_fold.mean(axis=0)

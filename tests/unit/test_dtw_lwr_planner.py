@@ -92,6 +92,7 @@ def test_registered_with_its_defaults() -> None:
         "blend": True,
         "condition": False,
         "anchor": "cv",
+        "frame": "cv",
     }
 
 
@@ -241,7 +242,7 @@ def test_data_in_other_units_gives_the_same_plan_in_those_units(
 
 def test_identical_initial_conditions_plan_the_mean_and_save(tmp_path: Path) -> None:
     demos = touch_demos(n_demos=4, seed=6, same_ic=True)
-    planner = DTWLWRPlanner(n_steps=50).fit(demos)
+    planner = DTWLWRPlanner(n_steps=50, frame="absolute").fit(demos)
     assert planner.d_ == np.finfo(np.float64).max
     traj = planner.plan(demos[0].initial_condition + 0.05)  # anywhere: unbounded radius
     np.testing.assert_allclose(traj.diagnostics["weights"], 0.25)

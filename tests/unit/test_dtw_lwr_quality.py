@@ -11,7 +11,13 @@ from plugins.dtw_lwr import DTWLWRPlanner, LiteralDTWLWRPlanner, align
 from plugins.dtw_lwr.alignment import recentre
 from plugins.dtw_lwr.lwr import box_kernel, kernel_precision, lwr_weights
 from plugins.dtw_lwr.tuning import REG_MEAN, pairwise_distances
-from runtime.planning import Demonstration, Planner, get_planner, regularised_inverse
+from runtime.planning import (
+    Demonstration,
+    Planner,
+    PlanningError,
+    get_planner,
+    regularised_inverse,
+)
 from runtime.planning.conformance import make_linear_demos
 from runtime.planning.datasets import load_letters
 
@@ -89,8 +95,10 @@ def test_the_alignment_converges_on_the_three_tasks_without_drift(task: str) -> 
     assert len(result.shifts) == result.n_iter and result.shifts[-1] <= 1.0
     phase = result.tau / np.array([d.duration for d in demos])[:, None]
     np.testing.assert_allclose(phase.mean(axis=0), np.linspace(0, 1, 200), atol=1e-9)
-    planner = DTWLWRPlanner().fit(demos)
+    planner = DTWLWRPlanner(frame="absolute").fit(demos)
     assert planner.converged_ and planner.n_iter_ == result.n_iter
+    default = DTWLWRPlanner().fit(demos)  # in whichever frame it chose
+    assert default.converged_ and default.n_iter_ <= 6, default.shifts_
 
 
 # -- self-tuned -----------------------------------------------------------------------------
@@ -183,7 +191,7 @@ def test_kernel_precision_is_the_regularised_inverse() -> None:
 @pytest.mark.parametrize("d", ["diameter", 0.015])
 def test_the_plan_is_eq_11_shrunk_per_step(d: float | str, anchor: bool, reg: float | str) -> None:
     demos = make_linear_demos(n_demos=8, seed=2)
-    planner = DTWLWRPlanner(n_steps=90, d=d, reg=reg, anchor=anchor).fit(demos)
+    planner = DTWLWRPlanner(n_steps=90, d=d, reg=reg, anchor=anchor, frame="absolute").fit(demos)
     for query in (demos[0].initial_condition + 0.002, planner.initial_conditions_.mean(axis=0)):
         traj = planner.plan(query)
         h = box_kernel(planner.initial_conditions_, query, planner.d_)
@@ -197,6 +205,55 @@ def test_the_plan_is_eq_11_shrunk_per_step(d: float | str, anchor: bool, reg: fl
         np.testing.assert_allclose(traj.states, expected, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(traj.diagnostics["weights"], w, rtol=1e-10, atol=1e-12)
         np.testing.assert_array_equal(traj.diagnostics["kernel"], h)
+
+
+@pytest.mark.parametrize("d", ["diameter", 0.015])
+def test_in_the_object_frame_the_plan_adds_eq_11_of_the_origins_back(d: float | str) -> None:
+    demos = make_linear_demos(n_demos=8, seed=2)
+    planner = DTWLWRPlanner(n_steps=90, d=d, frame="object").fit(demos)
+    ics, origins = planner.initial_conditions_, planner.origins_
+    np.testing.assert_allclose(origins, [x.states[0] + x.initial_condition for x in demos])
+    for query in (demos[0].initial_condition + 0.002, ics.mean(axis=0)):
+        traj = planner.plan(query)
+        h = box_kernel(ics, query, planner.d_)
+        mean = np.einsum("j,jnd->nd", h / h.sum(), planner.lwr_states_)
+        eq11 = np.einsum("j,jnd->nd", traj.diagnostics["weights"], planner.lwr_states_)
+        if planner.anchor_:
+            w0 = lwr_weights(ics, h, query, planner.start_reg_)
+            mean = mean - mean[0] + w0 @ planner.lwr_states_[:, 0]
+        relative = mean + planner.blend_[:, None] * (eq11 - mean)
+        origin = lwr_weights(ics, h, query, planner.origin_reg_) @ origins
+        np.testing.assert_allclose(traj.states, relative + origin, rtol=1e-9, atol=1e-12)
+        # in that frame every demonstration starts at minus its initial condition
+        np.testing.assert_allclose(planner.normalised_[:, 0], -ics, atol=1e-12)
+
+
+def test_the_frame_is_chosen_by_leave_one_out_and_reported() -> None:
+    from sim.tasks import generate_demonstrations
+
+    touch = generate_demonstrations("touch_and_return", n_demos=9, seed=0)
+    chosen = DTWLWRPlanner().fit(touch)
+    fixed = {f: DTWLWRPlanner(frame=f).fit(touch) for f in ("absolute", "object")}
+    assert chosen.frame_ == min(fixed, key=lambda f: fixed[f].cv_score_)
+    assert chosen.cv_score_ == min(p.cv_score_ for p in fixed.values())
+    assert chosen.frame_ == "object"  # the touch's contact moves with the left tip
+    assert chosen.fit_report()["frame"] == "object"
+    np.testing.assert_array_equal(
+        chosen.plan(touch[0].initial_condition).states,
+        fixed["object"].plan(touch[0].initial_condition).states,
+    )
+
+
+def test_the_object_frame_needs_an_initial_condition_no_longer_than_the_state() -> None:
+    demos = [
+        Demonstration(x.t, x.states[:, :2], x.initial_condition)
+        for x in make_linear_demos(n_demos=5, seed=1)
+    ]
+    with pytest.raises(PlanningError, match=r"frame='object'.*3 values and the state 2"):
+        DTWLWRPlanner(n_steps=40, frame="object").fit(demos)
+    assert DTWLWRPlanner(n_steps=40).fit(demos).frame_ == "absolute"
+    with pytest.raises(ValueError, match="parameter frame: expected one of cv, absolute"):
+        DTWLWRPlanner(frame="left")
 
 
 def test_printed_sign_moves_the_plan_the_other_way() -> None:
