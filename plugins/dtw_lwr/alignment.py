@@ -57,7 +57,7 @@ import numpy as np
 
 from runtime.planning import Demonstration, PlanningError, check_number, validate_demonstrations
 
-from .dtw import dtw
+from .dtw import dtw, dtw_batch
 from .kalman import kalman_smoother, noise_from_bandwidth
 
 
@@ -317,12 +317,16 @@ def _warp_round(
     """Step 3 for every demonstration (against ``references[j]``, shape (M, N, D)): paths,
     time maps (seconds) and DTW costs."""
     n_steps = references.shape[1]
-    paths, taus, costs = [], np.empty((len(demos), n_steps)), np.empty(len(demos))
-    for j, (demo, samples) in enumerate(zip(demos, resampled, strict=True)):
-        costs[j], path = dtw(references[j], samples, metric=metric)
+    taus = np.empty((len(demos), n_steps))
+    if len({samples.shape[0] for samples in resampled}) == 1:  # one batch (resample mode)
+        costs, paths = dtw_batch(references, np.stack(resampled), metric=metric)
+    else:
+        pairs = [dtw(r, y, metric=metric) for r, y in zip(references, resampled, strict=True)]
+        costs = np.array([cost for cost, _ in pairs])
+        paths = [path for _, path in pairs]
+    for j, (demo, samples, path) in enumerate(zip(demos, resampled, paths, strict=True)):
         index = smooth_time_map(time_map_from_path(path, n_steps), warp_smoothing)
         taus[j] = index * (demo.duration / (samples.shape[0] - 1))
-        paths.append(path)
     return paths, taus, costs
 
 

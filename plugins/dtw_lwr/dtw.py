@@ -13,7 +13,9 @@ aligned only when ``(M-1)/(N-1)`` lies within 1/2..2.
 
 Row ``n`` depends only on rows ``n-1`` and ``n-2``, so each row is a few vectorised numpy
 operations over the band of cells reachable from (0, 0) that can still reach (N-1, M-1).
-Ties go to the first candidate in the order (1, 1), (2, 1), (1, 2).
+Ties go to the first candidate in the order (1, 1), (2, 1), (1, 2). :func:`dtw_batch` runs
+B pairs of equal lengths through the same rows together (Algorithm 1 aligns M demonstrations
+resampled to N samples against the reference in one batch).
 """
 
 from __future__ import annotations
@@ -90,18 +92,19 @@ def band(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _cost_block(xb: np.ndarray, yt: np.ndarray, metric: str) -> np.ndarray:
-    """Local costs c(x_n, y_m) of shape (len(xb), yt.shape[1]); ``yt`` is y transposed (d, m)."""
-    if metric == "cityblock" or xb.shape[1] == 1:
-        acc = np.abs(xb[:, 0, None] - yt[0])
-        for k in range(1, xb.shape[1]):
-            acc += np.abs(xb[:, k, None] - yt[k])
+    """Local costs c(x_n, y_m) of shape (B, rows, cols) for a batch of B pairs: ``xb`` of
+    shape (B, rows, d), ``yt`` the y's transposed, (B, d, cols)."""
+    if metric == "cityblock" or xb.shape[2] == 1:
+        acc = np.abs(xb[:, :, 0, None] - yt[:, None, 0])
+        for k in range(1, xb.shape[2]):
+            acc += np.abs(xb[:, :, k, None] - yt[:, None, k])
         if metric == "sqeuclidean":
             acc *= acc
         return acc
-    acc = xb[:, 0, None] - yt[0]
+    acc = xb[:, :, 0, None] - yt[:, None, 0]
     acc *= acc
-    for k in range(1, xb.shape[1]):
-        diff = xb[:, k, None] - yt[k]
+    for k in range(1, xb.shape[2]):
+        diff = xb[:, :, k, None] - yt[:, None, k]
         diff *= diff
         acc += diff
     if metric == "euclidean":
@@ -112,44 +115,49 @@ def _cost_block(xb: np.ndarray, yt: np.ndarray, metric: str) -> np.ndarray:
 def _accumulate(
     x: np.ndarray, y: np.ndarray, metric: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Fill the band of the accumulated cost D of eq. 6, row by row.
+    """Fill the band of the accumulated cost D of eq. 6, row by row, for B pairs at once.
+
+    Parameters
+    ----------
+    x : ndarray of shape (B, n, d)
+    y : ndarray of shape (B, m, d)
 
     Returns
     -------
-    flat : ndarray
+    flat : ndarray of shape (B, L)
         Every row's band of D, padded with inf (row ``i`` starts at ``offsets[i]``).
     offsets : ndarray of shape (n,)
         Where row ``i``'s padded band starts in ``flat``.
     lo, hi : ndarray of shape (n,)
         The band of each row (see :func:`band`).
     """
-    n, m = x.shape[0], y.shape[0]
+    n, m = x.shape[1], y.shape[1]
     lo, hi = band(n, m)
     widths = hi - lo + 1 + _PAD_LEFT + _PAD_RIGHT
     offsets = np.zeros(n, dtype=np.int64)
     np.cumsum(widths[:-1], out=offsets[1:])
-    flat = np.full(int(offsets[-1] + widths[-1]), np.inf)
+    flat = np.full((x.shape[0], int(offsets[-1] + widths[-1])), np.inf)
     lo_l, hi_l, off_l = lo.tolist(), hi.tolist(), offsets.tolist()
     minimum, add = np.minimum, np.add
-    yt = np.ascontiguousarray(y.T)  # (d, m): contiguous columns for the cost blocks
+    yt = np.ascontiguousarray(y.transpose(0, 2, 1))  # (B, d, m): contiguous cost columns
     for b0 in range(0, n, _BLOCK_ROWS):
         b1 = min(b0 + _BLOCK_ROWS, n)
         c_lo = lo_l[b0]
-        costs = _cost_block(x[b0:b1], yt[:, c_lo : hi_l[b1 - 1] + 1], metric)
+        costs = _cost_block(x[:, b0:b1], yt[:, :, c_lo : hi_l[b1 - 1] + 1], metric)
         for i in range(b0, b1):
             a, z = lo_l[i], hi_l[i]
             start = off_l[i] + _PAD_LEFT
-            row_cost = costs[i - b0, a - c_lo : z - c_lo + 1]
+            row_cost = costs[:, i - b0, a - c_lo : z - c_lo + 1]
             if i == 0:
-                flat[start] = row_cost[0]
+                flat[:, start] = row_cost[:, 0]
                 continue
             # D(i-1, j-1) and D(i-1, j-2) from row i-1, D(i-2, j-1) from row i-2.
             p1 = off_l[i - 1] + _PAD_LEFT - lo_l[i - 1]
-            best = minimum(flat[p1 + a - 1 : p1 + z], flat[p1 + a - 2 : p1 + z - 1])
+            best = minimum(flat[:, p1 + a - 1 : p1 + z], flat[:, p1 + a - 2 : p1 + z - 1])
             if i >= 2:
                 p2 = off_l[i - 2] + _PAD_LEFT - lo_l[i - 2]
-                minimum(best, flat[p2 + a - 1 : p2 + z], out=best)
-            add(best, row_cost, out=flat[start : start + z - a + 1])
+                minimum(best, flat[:, p2 + a - 1 : p2 + z], out=best)
+            add(best, row_cost, out=flat[:, start : start + z - a + 1])
     return flat, offsets, lo, hi
 
 
@@ -208,9 +216,52 @@ def dtw(x: object, y: object, metric: str = "euclidean") -> tuple[float, np.ndar
         raise PlanningError(f"dtw: x has dimension {xs.shape[1]} but y has dimension {ys.shape[1]}")
     n, m = xs.shape[0], ys.shape[0]
     check_alignable(n, m)
+    flat, offsets, lo, _ = _accumulate(xs[None], ys[None], metric)
+    total = float(flat[0, offsets[-1] + _PAD_LEFT + (m - 1 - lo[-1])])
+    return total, _backtrack(flat[0], offsets, lo, n, m)
+
+
+def dtw_batch(
+    xs: np.ndarray, ys: np.ndarray, metric: str = "euclidean"
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """:func:`dtw` of B pairs of equal lengths at once (the same costs and paths).
+
+    Each row of eq. 6 is then a few numpy operations over all B pairs instead of one pair,
+    so aligning M demonstrations resampled to N samples costs about one alignment's Python
+    overhead instead of M.
+
+    Parameters
+    ----------
+    xs : ndarray of shape (B, n, d)
+    ys : ndarray of shape (B, m, d)
+    metric : {"euclidean", "sqeuclidean", "cityblock"}
+
+    Returns
+    -------
+    costs : ndarray of shape (B,)
+    paths : list of B ndarrays of shape (L_b, 2), dtype int64
+
+    Raises
+    ------
+    PlanningError
+        As :func:`dtw`, and for batches of different sizes or shapes.
+    """
+    if metric not in METRICS:
+        raise PlanningError(f"dtw: unknown metric {metric!r}; choose one of {', '.join(METRICS)}")
+    xs, ys = np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64)
+    if xs.ndim != 3 or ys.ndim != 3 or xs.shape[0] != ys.shape[0] or xs.shape[2] != ys.shape[2]:
+        raise PlanningError(
+            f"dtw_batch: expected xs (B, n, d) and ys (B, m, d), got {xs.shape} and {ys.shape}"
+        )
+    if min(xs.shape) == 0 or min(ys.shape) == 0:
+        raise PlanningError(f"dtw_batch: empty input, {xs.shape} and {ys.shape}")
+    if not (np.isfinite(xs).all() and np.isfinite(ys).all()):
+        raise PlanningError("dtw_batch: NaN or infinite values")
+    n, m = xs.shape[1], ys.shape[1]
+    check_alignable(n, m)
     flat, offsets, lo, _ = _accumulate(xs, ys, metric)
-    total = float(flat[offsets[-1] + _PAD_LEFT + (m - 1 - lo[-1])])
-    return total, _backtrack(flat, offsets, lo, n, m)
+    costs = flat[:, offsets[-1] + _PAD_LEFT + (m - 1 - lo[-1])].copy()
+    return costs, [_backtrack(row, offsets, lo, n, m) for row in flat]
 
 
 def local_cost(metric: str) -> Callable[[np.ndarray, np.ndarray], float]:

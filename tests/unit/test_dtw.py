@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from plugins.dtw_lwr import dtw
-from plugins.dtw_lwr.dtw import METRICS, band, local_cost
+from plugins.dtw_lwr.dtw import METRICS, band, dtw_batch, local_cost
 from runtime.planning import PlanningError
 
 
@@ -127,3 +127,32 @@ def test_bad_input_is_a_clear_error() -> None:
         dtw([], [])
     with pytest.raises(PlanningError, match="not a numeric array"):
         dtw(["a", "b"], [0.0, 1.0])
+
+
+@pytest.mark.parametrize("metric", METRICS)
+def test_a_batch_gives_each_pair_its_own_cost_and_path(metric: str) -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        n, m = alignable_lengths(rng, max_n=70)  # crosses the 32-row cost blocks
+        b, d = int(rng.integers(1, 5)), int(rng.integers(1, 4))
+        xs, ys = rng.normal(size=(b, n, d)), rng.normal(size=(b, m, d))
+        costs, paths = dtw_batch(xs, ys, metric)
+        assert costs.shape == (b,) and len(paths) == b
+        for k in range(b):
+            cost, path = dtw(xs[k], ys[k], metric)
+            assert costs[k] == cost  # the same operations: bit for bit
+            np.testing.assert_array_equal(paths[k], path)
+        if n <= 20 and m <= 20:
+            expected, _ = brute_force(xs[0], ys[0], metric)
+            assert costs[0] == pytest.approx(expected, rel=1e-12)
+
+
+def test_a_bad_batch_is_a_clear_error() -> None:
+    with pytest.raises(PlanningError, match=r"expected xs \(B, n, d\) and ys \(B, m, d\)"):
+        dtw_batch(np.zeros((2, 5, 3)), np.zeros((3, 5, 3)))
+    with pytest.raises(PlanningError, match="NaN or infinite"):
+        dtw_batch(np.full((1, 5, 1), np.nan), np.zeros((1, 5, 1)))
+    with pytest.raises(PlanningError, match="cannot be aligned"):
+        dtw_batch(np.zeros((1, 3, 1)), np.zeros((1, 9, 1)))
+    with pytest.raises(PlanningError, match="unknown metric"):
+        dtw_batch(np.zeros((1, 3, 1)), np.zeros((1, 3, 1)), "cosine")
