@@ -1,8 +1,8 @@
 """``lfd eval`` end to end in a fresh process: the paper's Section IV-A on the three tasks.
 
 This is the claim of the learning core on the default evaluation (seed 0): ``dtw_lwr``
-succeeds in every held-out looping trial and in most touches (a 1 mm target the plan may not
-touch: at least 6 of 9), at least as often as ``nearest`` on every task, beats
+succeeds in every held-out looping trial and in at least 8 of 9 touches (a 1 mm target the
+plan may not touch), at least as often as ``nearest`` on every task, beats
 ``nearest`` on mean error on every task, and plans no jerkier than the demonstrations; the
 surgeon is measurably non-affine in the initial condition; the outputs (JSON, report,
 figures) are written.
@@ -51,7 +51,7 @@ def test_dtw_lwr_meets_the_papers_claims(evaluation) -> None:
     _, result, _ = evaluation
     for task in TASKS:
         ours, baseline = result["tasks"][task]["dtw_lwr"], result["tasks"][task]["nearest"]
-        least = 6 / 9 if task == "touch_and_return" else 1.0
+        least = 8 / 9 if task == "touch_and_return" else 1.0
         assert ours["success"] >= least, (task, [t["details"] for t in ours["trials"]])
         assert ours["success"] >= baseline["success"], task
         assert ours["mean_error"] < baseline["mean_error"], task
