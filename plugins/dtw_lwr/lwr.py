@@ -31,6 +31,7 @@ ignored, no blow-up); ``reg = 0`` uses the pseudo-inverse.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -163,6 +164,36 @@ def kernel_statistics(
     return weights, mu, centred, (centred * weights[:, None]).T @ centred  # eq. 9
 
 
+def regularised_terms(
+    centred: np.ndarray, sigma: np.ndarray, offset: np.ndarray, reg_grid: np.ndarray
+) -> np.ndarray:
+    """``centred @ (Sigma + reg tr / K I)^-1 offset`` for every reg, from one eigh of Sigma.
+
+    The same values as :func:`.lwr.kernel_precision` (the pseudo-inverse's cutoff for
+    ``reg = 0``; zero for a zero Sigma), one decomposition for the whole grid.
+
+    Parameters
+    ----------
+    centred : ndarray of shape (M, K)
+    sigma : ndarray of shape (K, K)
+    offset : ndarray of shape (K,)
+    reg_grid : ndarray of shape (B,)
+
+    Returns
+    -------
+    terms : ndarray of shape (B, M)
+    """
+    k = sigma.shape[0]
+    scale = float(np.trace(sigma)) / k
+    if scale <= 0.0:
+        return np.zeros((reg_grid.shape[0], centred.shape[0]))
+    lam, vecs = np.linalg.eigh(sigma)
+    shifted = lam[None, :] + reg_grid[:, None] * scale  # (B, K)
+    cutoff = k * np.finfo(np.float64).eps * np.abs(lam).max()
+    inv = np.divide(1.0, shifted, out=np.zeros_like(shifted), where=np.abs(shifted) > cutoff)
+    return (inv * (vecs.T @ offset)[None, :]) @ (centred @ vecs).T
+
+
 def lwr_weights(
     initial_conditions: np.ndarray,
     h: np.ndarray,
@@ -190,6 +221,26 @@ def lwr_weights(
     """
     weights, mu, centred, precision = kernel_terms(initial_conditions, h, reg)
     return weights * (1.0 + sign * (centred @ (precision @ (query - mu))))
+
+
+def lwr_weights_at(
+    initial_conditions: np.ndarray,
+    h: np.ndarray,
+    query: np.ndarray,
+    regs: Sequence[float],
+    sign: float = 1.0,
+) -> np.ndarray:
+    """:func:`lwr_weights` for several regularisations of one kernel (its statistics once).
+
+    Returns
+    -------
+    w : ndarray of shape (len(regs), M)
+        Row r: the weights at ``regs[r]`` (:func:`regularised_terms`: one eigendecomposition
+        of Sigma_ini for every regularisation).
+    """
+    weights, mu, centred, sigma = kernel_statistics(initial_conditions, h)
+    terms = regularised_terms(centred, sigma, query - mu, np.asarray(regs, dtype=np.float64))
+    return weights * (1.0 + sign * terms)
 
 
 def lwr_statistics(

@@ -23,7 +23,7 @@ from runtime.planning import (
 from .alignment import TIME_MODES, align
 from .dtw import METRICS
 from .kalman import kalman_smoother, noise_from_bandwidth
-from .lwr import box_kernel, kernel_terms, lwr_weights
+from .lwr import box_kernel, kernel_terms, lwr_weights_at
 from .tuning import REG_GRID, cross_validate, diameter_radius, radius_grid
 
 SIGNS = {"plus": 1.0, "minus": -1.0}
@@ -187,7 +187,7 @@ class DTWLWRPlanner(Planner):
         :func:`.alignment.conditioned_offsets`), so that paths offset by their initial
         condition are aligned by their shape, not by their offset. False: one reference for
         all, the printed Algorithm 1 (on the emulated touch it turns 31 of 45 leave-one-out
-        successes over 5 seeds into 33; not the default until letters2d is re-checked).
+        successes over 5 seeds into 33, but anchored it gives 37 against 38: it stays off).
     frame : {"cv", "absolute", "object"}, default "cv"
         The frame the first K state columns are learned in. ``"absolute"``: as given (the
         paper, eq. 13). ``"object"``: measured from where eq. 12's initial condition points,
@@ -197,8 +197,9 @@ class DTWLWRPlanner(Planner):
         (regularisation ``origin_reg_``, chosen like ``start_reg_``). In the object's frame
         the touch's contact is the same point for every demonstration, so the plan cannot
         cut the corner a weighted sum of absolute paths cuts when they wind around the
-        shaft from different sides (emulated tasks, 5 seeds x 9 folds: touch 38 -> 45 of 45
-        leave-one-out successes as planned). Needs K <= D. ``"cv"``: both, and the one with
+        shaft from different sides (emulated touch, 5 seeds x 9 folds: 38 leave-one-out
+        successes as planned in the absolute frame, 43 in the object frame, 42 with
+        ``"cv"``). Needs K <= D. ``"cv"``: both, and the one with
         the lower leave-one-out error (the error of the origin's prediction included);
         ``"absolute"`` when nothing is tuned. Stored as ``frame_``.
 
@@ -418,10 +419,11 @@ class DTWLWRPlanner(Planner):
                 f"frame='object': the initial condition has {k} values and the state {d}; "
                 "the object frame needs K <= D"
             )
-        tuned = self.d == "cv" or self.reg == "cv" or self.blend
         if self.frame != "cv":
             return [self.frame]
-        return ["absolute", "object"] if k <= d and tuned and len(demos) >= 3 else ["absolute"]
+        return (
+            ["absolute", "object"] if k <= d and self._cross_validates(len(demos)) else ["absolute"]
+        )
 
     def _fit_in(self, demos: Sequence[Demonstration], frame: str) -> Self:
         """:meth:`fit` in one frame."""
@@ -429,7 +431,7 @@ class DTWLWRPlanner(Planner):
         k, d = demos[0].initial_condition.shape[0], demos[0].states.shape[1]
         self.origins_ = object_origins(demos) if k <= d else np.zeros((len(demos), k))
         if frame == "object":
-            demos = [in_object_frame(d, o) for d, o in zip(demos, self.origins_, strict=True)]
+            demos = [in_object_frame(x, o) for x, o in zip(demos, self.origins_, strict=True)]
         result = align(
             demos,
             n_steps=self.n_steps,
@@ -474,8 +476,7 @@ class DTWLWRPlanner(Planner):
         self.slope_ = slope * self.blend_flat_
         if self.anchor_:  # shrink towards the mean displacement from eq. 11's start
             n_dims = self.lwr_states_.shape[2]
-            _, _, _, precision0 = kernel_terms(ics, np.ones(ics.shape[0]), self.start_reg_)
-            gain0 = SIGNS[self.sign] / ics.shape[0] * (self.centred_ @ precision0)
+            gain0 = self._all_in_gain(ics, self.start_reg_)
             start = np.tile(gain0.T @ flat[:, :n_dims], self.n_steps)
             self.slope_ += (1.0 - self.blend_flat_) * start
         if self.frame_ == "object":  # add eq. 11 of the origins back to the first K columns
@@ -498,8 +499,7 @@ class DTWLWRPlanner(Planner):
         else:
             d_grid = np.array([float(self.d)])
         reg_grid = np.array(REG_GRID if self.reg == "cv" else [float(self.reg)])
-        fixed = self.d != "cv" and self.reg != "cv" and not self.blend
-        if fixed or ics.shape[0] < 3:
+        if not self._cross_validates(ics.shape[0]):
             self.d_, self.reg_ = float(d_grid[0]), float(reg_grid[0])
             self.cv_d_grid_, self.cv_reg_grid_ = np.zeros(0), np.zeros(0)
             self.cv_errors_ = np.zeros((0, 0))
@@ -519,14 +519,24 @@ class DTWLWRPlanner(Planner):
     def _add_origin(self, ics: np.ndarray, n_dims: int) -> None:
         """Fold eq. 11 of the origins (all-in kernel, ``origin_reg_``) into ``mean_flat_``
         and ``slope_``: the plan stays one affine map of the query."""
-        m, k = ics.shape
-        _, _, _, precision = kernel_terms(ics, np.ones(m), self.origin_reg_)
-        gain = SIGNS[self.sign] / m * (self.centred_ @ precision)
+        k = ics.shape[1]
+        gain = self._all_in_gain(ics, self.origin_reg_)
         pad = np.zeros((1 + k, n_dims))
         pad[0, :k] = self.origins_.mean(axis=0)
         pad[1:, :k] = gain.T @ self.origins_
         self.mean_flat_ = self.mean_flat_ + np.tile(pad[0], self.n_steps)
         self.slope_ = self.slope_ + np.tile(pad[1:], self.n_steps)
+
+    def _all_in_gain(self, ics: np.ndarray, reg: float) -> np.ndarray:
+        """Eq. 11's weights minus 1 / M per unit of query offset, shape (M, K), for the kernel
+        holding every demonstration and the regularisation ``reg`` (``gain_`` at ``reg_``)."""
+        _, _, _, precision = kernel_terms(ics, np.ones(ics.shape[0]), reg)
+        return SIGNS[self.sign] / ics.shape[0] * (self.centred_ @ precision)
+
+    def _cross_validates(self, n_demos: int) -> bool:
+        """Whether ``fit`` runs the leave-one-out (something is tuned, three demonstrations
+        or more)."""
+        return (self.d == "cv" or self.reg == "cv" or self.blend) and n_demos >= 3
 
     @staticmethod
     def _all_in_kernel(ics: np.ndarray, query: np.ndarray, d: float) -> bool:
@@ -612,18 +622,21 @@ class DTWLWRPlanner(Planner):
         else:
             h = box_kernel(ics, query, d)
             n_in = int(h.sum())
+            # eq. 11's weights at reg_, at the anchored start's and at the origins' (one set
+            # of kernel statistics)
+            w, w0, w_o = lwr_weights_at(
+                ics, h, query, (self.reg_, self.start_reg_, self.origin_reg_), SIGNS[self.sign]
+            )
             pair = np.empty((2, m))  # the kernel-weighted mean, and eq. 11 minus it
             pair[0] = h / n_in
-            pair[1] = lwr_weights(ics, h, query, self.reg_, SIGNS[self.sign]) - pair[0]
+            pair[1] = w - pair[0]
             rows = pair @ self.lwr_states_.reshape(m, n_steps * n_dims)
             flat = rows[1] * self.blend_flat_  # c_i repeated over the D columns of step i
             if self.anchor_:  # (1 - c_i) times eq. 11's start minus the mean's start
-                w0 = lwr_weights(ics, h, query, self.start_reg_, SIGNS[self.sign]) - pair[0]
-                start = w0 @ self.lwr_states_[:, 0, :]
+                start = (w0 - pair[0]) @ self.lwr_states_[:, 0, :]
                 flat.reshape(n_steps, n_dims)[:] += np.outer(1.0 - self.blend_, start)
             flat += rows[0]
             if self.frame_ == "object":  # back from the object frame: eq. 11 of the origins
-                w_o = lwr_weights(ics, h, query, self.origin_reg_, SIGNS[self.sign])
                 flat.reshape(n_steps, n_dims)[:, :k] += w_o @ self.origins_
             weights = pair[0] + pair[1]
             duration = float(h @ self.durations_) / n_in

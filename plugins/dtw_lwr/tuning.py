@@ -39,7 +39,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .lwr import kernel_statistics
+from .lwr import kernel_statistics, regularised_terms
 
 REG_MEAN = 1.0e12
 """A regularisation so large that eq. 11 is the kernel-weighted mean (to 1e-12)."""
@@ -189,36 +189,6 @@ def fold_plans(
         out = (weights @ flat).reshape(n_b + 1, *states.shape[1:])
         plans[a], means[a] = out[:n_b], out[n_b]
     return means, plans
-
-
-def regularised_terms(
-    centred: np.ndarray, sigma: np.ndarray, offset: np.ndarray, reg_grid: np.ndarray
-) -> np.ndarray:
-    """``centred @ (Sigma + reg tr / K I)^-1 offset`` for every reg, from one eigh of Sigma.
-
-    The same values as :func:`.lwr.kernel_precision` (the pseudo-inverse's cutoff for
-    ``reg = 0``; zero for a zero Sigma), one decomposition for the whole grid.
-
-    Parameters
-    ----------
-    centred : ndarray of shape (M, K)
-    sigma : ndarray of shape (K, K)
-    offset : ndarray of shape (K,)
-    reg_grid : ndarray of shape (B,)
-
-    Returns
-    -------
-    terms : ndarray of shape (B, M)
-    """
-    k = sigma.shape[0]
-    scale = float(np.trace(sigma)) / k
-    if scale <= 0.0:
-        return np.zeros((reg_grid.shape[0], centred.shape[0]))
-    lam, vecs = np.linalg.eigh(sigma)
-    shifted = lam[None, :] + reg_grid[:, None] * scale  # (B, K)
-    cutoff = k * np.finfo(np.float64).eps * np.abs(lam).max()
-    inv = np.divide(1.0, shifted, out=np.zeros_like(shifted), where=np.abs(shifted) > cutoff)
-    return (inv * (vecs.T @ offset)[None, :]) @ (centred @ vecs).T
 
 
 def smooth_steps(values: np.ndarray, sigma: float) -> np.ndarray:

@@ -281,8 +281,7 @@ def test_the_literal_alias_switches_every_deviation_off() -> None:
 
 
 def test_one_decomposition_gives_every_regularisation_of_the_grid() -> None:
-    from plugins.dtw_lwr.lwr import kernel_statistics, kernel_terms
-    from plugins.dtw_lwr.tuning import regularised_terms
+    from plugins.dtw_lwr.lwr import kernel_statistics, kernel_terms, regularised_terms
 
     rng = np.random.default_rng(3)
     regs = np.array([REG_MEAN, 1.0, 0.01, 1e-3, 0.0])

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from plugins.dtw_lwr import box_kernel, conditional_expectation, lwr_statistics, lwr_weights
+from plugins.dtw_lwr.lwr import lwr_weights_at
 from runtime.planning import PlanningError
 
 
@@ -113,3 +114,17 @@ def test_one_demonstration_in_the_kernel_is_returned_as_is() -> None:
 def test_statistics_need_a_non_empty_kernel() -> None:
     with pytest.raises(PlanningError, match="no demonstration"):
         lwr_statistics(np.zeros((2, 1)), np.zeros((2, 3, 1)), np.zeros(2))
+
+
+def test_weights_at_several_regularisations_are_those_of_each() -> None:
+    rng = np.random.default_rng(5)
+    ics, query = rng.normal(size=(8, 3)), rng.normal(size=3)
+    h = (rng.random(8) < 0.8).astype(float)
+    h[0] = 1.0
+    regs = (1e-3, 0.3, 1e-3, 0.0)
+    for sign in (1.0, -1.0):
+        got = lwr_weights_at(ics, h, query, regs, sign)
+        assert got.shape == (len(regs), 8)
+        for row, reg in zip(got, regs, strict=True):
+            np.testing.assert_allclose(row, lwr_weights(ics, h, query, reg, sign), atol=1e-12)
+            assert row.sum() == pytest.approx(1.0) and not row[h == 0].any()
