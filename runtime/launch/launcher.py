@@ -476,7 +476,7 @@ class Launcher:
         r.exit_code = None
         r.stopped_by = ""
         r.pids.append(proc.pid)
-        r.pid_path.write_text(f"{proc.pid}\n")
+        _write_atomically(r.pid_path, f"{proc.pid}\n")  # a reader never sees it half written
         assert proc.stdout is not None
         r.reader = threading.Thread(
             target=_read_output,
@@ -784,12 +784,17 @@ class Launcher:
 
     @staticmethod
     def _write_json(path: Path, data: Any) -> None:
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-        tmp.replace(path)
+        _write_atomically(path, json.dumps(data, indent=2) + "\n")
 
 
 # -- helpers --------------------------------------------------------------------------------
+def _write_atomically(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
 def _message_fields(msg: Any) -> dict[str, Any]:
     import msgspec
 
