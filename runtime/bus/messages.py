@@ -143,6 +143,7 @@ PLAN_ERROR_CODES = (
 """Values of :attr:`PlanReply.code` when ``ok`` is false (an open set: any identifier)."""
 
 REASONS = (
+    "too_large",
     "not_msgpack",
     "not_a_map",
     "bad_version",
@@ -158,6 +159,14 @@ REASONS = (
 """Every value of :attr:`MessageError.reason`, in the order :func:`decode` checks them
 (``key_mismatch``, checked last by :meth:`runtime.bus.keys.Keys.decode`: a valid message on
 a key that names another arm)."""
+
+SMALL_MAX_BYTES = 64 * 2**10
+"""Payload limit of every kind of a fixed size (a pose, a setpoint, an event: a few hundred
+bytes, their free text included)."""
+REPORT_MAX_BYTES = 2**20
+"""Payload limit of Stats, PlannerStatus and PlanRequest (counters, lists and parameters)."""
+TRAJECTORY_MAX_BYTES = 256 * 2**20
+"""Payload limit of TrajectoryMsg and PlanReply (100 000 samples of 300 dimensions)."""
 
 log = logging.getLogger(__name__)
 
@@ -326,6 +335,8 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, kw_only=True)
     """
 
     KIND: ClassVar[str] = ""
+    MAX_BYTES: ClassVar[int] = SMALL_MAX_BYTES
+    """Largest payload of this kind that :func:`decode` reads and :func:`encode` writes."""
     _RAW: ClassVar[frozenset[str]] = frozenset()  # fields _plain leaves alone (arrays)
     _DERIVED: ClassVar[frozenset[str]] = frozenset({"v", "kind"})  # set by _build, not given
 
@@ -538,6 +549,7 @@ class PlanRequest(Message, kw_only=True):
     """
 
     KIND: ClassVar[str] = "plan_request"
+    MAX_BYTES: ClassVar[int] = REPORT_MAX_BYTES
     kind: Literal["plan_request"]
     request_id: str
     initial_condition: FloatVec | None = None
@@ -574,6 +586,7 @@ class TrajectoryMsg(Message, kw_only=True, eq=False):
     """
 
     KIND: ClassVar[str] = "trajectory"
+    MAX_BYTES: ClassVar[int] = TRAJECTORY_MAX_BYTES
     _RAW: ClassVar[frozenset[str]] = frozenset({"times", "states"})
     _DERIVED: ClassVar[frozenset[str]] = frozenset({"v", "kind", "n_dims"})
     kind: Literal["trajectory"]
@@ -722,6 +735,7 @@ class PlanReply(Message, kw_only=True):
     """
 
     KIND: ClassVar[str] = "plan_reply"
+    MAX_BYTES: ClassVar[int] = TRAJECTORY_MAX_BYTES
     kind: Literal["plan_reply"]
     request_id: str
     ok: bool
@@ -829,6 +843,7 @@ class Stats(Message, kw_only=True):
     """
 
     KIND: ClassVar[str] = "stats"
+    MAX_BYTES: ClassVar[int] = REPORT_MAX_BYTES
     kind: Literal["stats"]
     node: NodeName
     rate_hz: Float = 0.0
@@ -998,6 +1013,7 @@ class PlannerStatus(Message, kw_only=True):
     """
 
     KIND: ClassVar[str] = "planner_status"
+    MAX_BYTES: ClassVar[int] = REPORT_MAX_BYTES
     kind: Literal["planner_status"]
     node: NodeName
     planner: str
@@ -1054,7 +1070,16 @@ def encode(msg: Message) -> bytes:
     """
     if not isinstance(msg, Message) or not msg.KIND:
         raise TypeError(f"encode expects a message instance, got {type(msg).__name__}")
-    return _ENCODER.encode(msg)
+    payload = _ENCODER.encode(msg)
+    if len(payload) > msg.MAX_BYTES:
+        raise _too_large(len(payload), type(msg))
+    return payload
+
+
+def _too_large(n: int, cls: type[Message]) -> MessageError:
+    return MessageError(
+        "too_large", f"payload: {n} bytes, above the {cls.__name__} limit of {cls.MAX_BYTES}"
+    )
 
 
 _DECODER_LOCK = threading.Lock()
@@ -1101,8 +1126,12 @@ def decode(payload: bytes | bytearray | memoryview, expected: type[M] | str | No
     if entry is None:
         cls = _REGISTRY.get(expected) if type(expected) is str else expected
         if cls is None or _REGISTRY.get(cls.KIND) is not cls:
+            if len(payload) > TRAJECTORY_MAX_BYTES:  # the largest limit of any kind
+                raise _too_large(len(payload), TrajectoryMsg)
             cls = _class_of(payload, expected)
         entry = _decoder(cls)
+    if len(payload) > entry[1].MAX_BYTES:  # before any parsing: a bound on the work
+        raise _too_large(len(payload), entry[1])
     try:
         return entry[0](payload)
     except (msgspec.MsgspecError, TypeError, ValueError, RecursionError) as exc:  # bad UTF-8, deep

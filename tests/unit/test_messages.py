@@ -16,6 +16,7 @@ import pytest
 from runtime.bus.messages import (
     REASONS,
     SCHEMA_VERSION,
+    SMALL_MAX_BYTES,
     Ack,
     EmergencyStop,
     FaultEvent,
@@ -291,6 +292,7 @@ DECODE_ERRORS = [
     ("wrong_type", _wire(EXAMPLES[10], counters={"rx": 1.5}), "Stats.counters['rx']"),
     ("wrong_type", _wire(EXAMPLES[8], params={"k": [1]}), "PlannerSelect.params['k']"),
     ("bad_value", _wire(EXAMPLES[11], code="Bad Code"), "FaultEvent.code"),
+    ("too_large", _wire(POSE, source="x" * SMALL_MAX_BYTES), None),
 ]
 
 
@@ -304,6 +306,21 @@ def test_decode_error(reason: str, payload: bytes, field: str | None) -> None:
     assert str(err).startswith(f"{reason}: ")
     if field is not None:
         assert field in str(err)
+
+
+def test_too_large_is_refused_before_parsing_and_by_kind() -> None:
+    deep = b"\x91" * 60_000 + b"\xc0"  # under a pose's limit: parsed, refused as msgpack
+    with pytest.raises(MessageError, match="not_msgpack"):
+        decode(deep, MasterPose)
+    with pytest.raises(MessageError, match="too_large.*MasterPose limit of 65536"):
+        decode(b"\x91" * 100_000 + b"\xc0", MasterPose)  # never parsed
+    # A Stats payload above a pose's limit is a valid Stats (its limit is 1 MiB).
+    big = Stats(node="n", counters={f"c{i}": i for i in range(10_000)})
+    payload = encode(big)
+    assert SMALL_MAX_BYTES < len(payload) <= Stats.MAX_BYTES
+    assert decode(payload, Stats) == big and decode(payload) == big
+    with pytest.raises(MessageError, match=r"too_large: payload: \d+ bytes, above the Stats"):
+        encode(Stats(node="n", counters={f"counter_{i:07d}": i for i in range(70_000)}))
 
 
 def test_every_reason_is_tested() -> None:
@@ -640,7 +657,10 @@ def test_benchmark_runs(
 @pytest.mark.parametrize("opener", [b"\x91", b"\x81\xa1k"])
 def test_deep_nesting_is_not_msgpack_not_a_recursion_error(opener: bytes) -> None:
     payload = opener * 100_000 + b"\xc0"  # [[[...]]] or {"k": {"k": ...}}, 100 000 deep
-    for expected in (MasterPose, None):
+    for expected, reason in ((TrajectoryMsg, "not_msgpack"), (None, "not_msgpack")):
         with pytest.raises(MessageError) as exc:
             decode(payload, expected)
-        assert exc.value.reason == "not_msgpack"
+        assert exc.value.reason == reason
+    with pytest.raises(MessageError) as exc:
+        decode(payload, MasterPose)  # above a pose's limit: refused unparsed
+    assert exc.value.reason == "too_large"
