@@ -6,8 +6,11 @@ declared lengths, wrong types, NaN and infinity, wrong lengths, wrong arm, wrong
 published on each key; the expected verdict of each payload comes from the protocol's own
 decoder (:meth:`runtime.bus.keys.Keys.decode`). Then: no node died, every rejection is
 counted (per key: rejected = the invalid payloads sent, and every valid one received),
-resident memory stayed bounded and both 1 kHz loops kept ticking (at least half the rate they
-had just before: the machine is shared, the speed itself is a benchmark's business). The
+resident memory stayed bounded and both 1 kHz loops kept ticking: at least half the rate of
+a control pass, in which this process makes, checks and paces the same payloads but puts them
+on a key nobody subscribes to (on 2 cores the sender's own work takes CPU from the loops; the
+speed itself is a benchmark's business), with a console streaming valid poses through both
+passes so that the chain teleoperates in each. The
 recorder (raw subscription: it decodes nothing on the way in) records every payload of the
 fuzzed keys as received, writes what it receives and drops nothing; after its SIGINT a fresh
 reader reads its file back with at least every payload sent on every key. The replay node
@@ -28,9 +31,11 @@ import pytest
 import zenoh
 from hostile import hostile_payloads, valid_example
 from node_procs import Bus, NodeProcess, wait_until
+from teleop_procs import MasterStreamer
 
 from runtime.bus.keys import Keys
 from runtime.bus.messages import (
+    ARMS,
     EmergencyStop,
     MasterPose,
     Message,
@@ -47,11 +52,13 @@ from runtime.bus.messages import (
     encode,
 )
 from runtime.recording import SessionWriter, make_session_metadata, read_session
+from sim.instruments import NOMINAL_LEFT_TIP as LEFT
+from sim.instruments import NOMINAL_RIGHT_TIP as RIGHT
 
 pytestmark = pytest.mark.timeout(600)
 MAX_RSS_GROWTH_MB = 64
 PUBLISH_HZ = 2000.0  # hostile payloads per second over all keys (a flood at twice the loop rate)
-MIN_RATE_FRACTION = 0.5  # of the rate just before (the machine is shared: no absolute aim)
+MIN_RATE_FRACTION = 0.5  # of the rate in the control pass (the machine is shared: no absolute aim)
 
 
 def _rss_mb(pid: int) -> float:
@@ -140,28 +147,27 @@ def _fuzz(
     stats = {n: bus.collect(keys.stats(n), Stats) for n in procs}
     wait_until(lambda: all(len(s) >= 2 for s in stats.values()), 20, "Stats of every node")
     rss0 = {n: _rss_mb(p.proc.pid) for n, p in procs.items()}
-    before = {n: (stats[n][-1].ticks, time.monotonic()) for n in loops}
-    time.sleep(1.0)  # the baseline: each loop's rate without fuzzing
-    ticks0 = {n: (stats[n][-1].ticks, time.monotonic()) for n in loops}
-    baseline = {n: (ticks0[n][0] - b[0]) / (ticks0[n][1] - b[1]) for n, b in before.items()}
-    expected: dict[str, int] = {}
-    for seed, (key, (msg_type, _)) in enumerate(targets.items()):
-        arm = "left" if "/left/" in key else "right"
-        pub = bus.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK, express=False
+    # Both passes run while a console streams valid poses (both arms held at the nominal
+    # tips, 200 Hz), so that the chain teleoperates in each. The control pass: the same
+    # payloads, made, checked and paced by this process just as in the fuzz, but put on a
+    # key nobody subscribes to. On a 2-core machine the sender's own work takes CPU from the
+    # loops; the loops' rate in the control pass is the baseline.
+    console = MasterStreamer(bus, lambda _t: dict(zip(ARMS, (RIGHT, LEFT), strict=True)))
+    if "interp" in procs:
+        console.start()
+    try:
+        control = f"{bus.prefix}/fuzz_control"
+        baseline: dict[str, float] = {}  # no loop (recorder, replay): no control pass
+        if loops:
+            baseline = _loop_rates(
+                stats, loops, lambda: _publish(bus, keys, targets, per_key, control)
+            )
+        expected: dict[str, int] = {}
+        rates = _loop_rates(
+            stats, loops, lambda: expected.update(_publish(bus, keys, targets, per_key))
         )
-        rejected = 0
-        next_t = time.monotonic()
-        for _, payload in hostile_payloads(valid_example(msg_type, arm), per_key, seed):
-            try:
-                keys.decode(key, payload, msg_type)
-            except MessageError:
-                rejected += 1
-            next_t += 1.0 / PUBLISH_HZ
-            time.sleep(max(0.0, next_t - time.monotonic()))
-            pub.put(payload)
-        expected[key] = rejected
-        pub.undeclare()
+    finally:
+        console.stop()
 
     def all_counted() -> bool:  # received >=: the interpolator publishes servo_cp too
         return all(
@@ -196,15 +202,63 @@ def _fuzz(
         growth = _rss_mb(proc.proc.pid) - rss0[name]
         assert growth < MAX_RSS_GROWTH_MB, f"{name}: resident memory grew by {growth:.0f} MB"
     for name in loops:
-        n0, t0 = ticks0[name]
-        newest = stats[name][-1]
-        rate = (newest.ticks - n0) / (time.monotonic() - t0)
-        assert rate > MIN_RATE_FRACTION * baseline[name], (
-            f"{name}: {rate:.0f} Hz while fuzzed, {baseline[name]:.0f} Hz before"
+        assert rates[name] > MIN_RATE_FRACTION * baseline[name], (
+            f"{name}: {rates[name]:.0f} Hz while fuzzed, {baseline[name]:.0f} Hz in the "
+            "control pass"
         )
     assert sum(expected.values()) > 0.9 * per_key * len(expected)  # nearly all are invalid
     if "rec" in procs:
         _check_recording(bus, procs["rec"], stats["rec"], tmp_path, per_key)
+
+
+def _publish(
+    bus: Bus,
+    keys: Keys,
+    targets: dict[str, tuple[type[Message], tuple[str, ...]]],
+    per_key: int,
+    on_key: str | None = None,
+) -> dict[str, int]:
+    """Put ``per_key`` hostile payloads for each target key at ``PUBLISH_HZ``, on that key
+    (or all on ``on_key``); return the number the protocol's decoder rejects, per key."""
+    expected: dict[str, int] = {}
+    for seed, (key, (msg_type, _)) in enumerate(targets.items()):
+        arm = "left" if "/left/" in key else "right"
+        pub = bus.session.declare_publisher(
+            on_key or key, congestion_control=zenoh.CongestionControl.BLOCK, express=False
+        )
+        rejected = 0
+        next_t = time.monotonic()
+        for _, payload in hostile_payloads(valid_example(msg_type, arm), per_key, seed):
+            try:
+                keys.decode(key, payload, msg_type)
+            except MessageError:
+                rejected += 1
+            next_t += 1.0 / PUBLISH_HZ
+            time.sleep(max(0.0, next_t - time.monotonic()))
+            pub.put(payload)
+        expected[key] = rejected
+        pub.undeclare()
+    return expected
+
+
+def _loop_rates(
+    stats: dict[str, list[Stats]], loops: list[str], run: Callable[[], object]
+) -> dict[str, float]:
+    """Each loop's tick rate (Hz) while ``run()`` runs, from the Stats it publishes."""
+    first = {n: _next_stats(stats[n]) for n in loops}
+    run()
+    last = {n: _next_stats(stats[n]) for n in loops}
+    return {
+        n: (last[n].ticks - first[n].ticks) / ((last[n].stamp_ns - first[n].stamp_ns) / 1e9)
+        for n in loops
+    }
+
+
+def _next_stats(stats: list[Stats]) -> Stats:
+    """The next Stats a node publishes (its ticks and stamp are taken together)."""
+    n = len(stats)
+    wait_until(lambda: len(stats) > n, 10, "the next Stats")
+    return stats[n]
 
 
 def _check_recording(
@@ -223,9 +277,6 @@ def _check_recording(
     assert sum(1 for _ in session.messages()) == session.message_count
 
 
-@pytest.mark.slow  # failed in a fresh-clone CI run at the end of the session (the loop-rate
-# check, flaky on the loaded VM by the fuzz helper's own runs); the recorder, replay and
-# planner fuzz stay in the default run
 def test_fuzzed_inputs_are_counted_and_no_node_dies(
     bus: Bus, start: Callable[..., NodeProcess], tmp_path: Path
 ) -> None:
@@ -239,6 +290,7 @@ def test_fuzzed_recorder_records_everything_and_replay_counts_its_rejections(
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # two passes of 8 keys x 100 000 payloads at 2 kHz: 14 minutes
 def test_fuzzed_inputs_100k_per_key(
     bus: Bus, start: Callable[..., NodeProcess], tmp_path: Path
 ) -> None:
@@ -246,6 +298,7 @@ def test_fuzzed_inputs_100k_per_key(
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_fuzzed_recorder_and_replay_100k_per_key(
     bus: Bus, start: Callable[..., NodeProcess], tmp_path: Path
 ) -> None:
