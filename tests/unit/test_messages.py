@@ -312,7 +312,7 @@ def test_too_large_is_refused_before_parsing_and_by_kind() -> None:
     deep = b"\x91" * 60_000 + b"\xc0"  # under a pose's limit: parsed, refused as msgpack
     with pytest.raises(MessageError, match="not_msgpack"):
         decode(deep, MasterPose)
-    with pytest.raises(MessageError, match="too_large.*MasterPose limit of 65536"):
+    with pytest.raises(MessageError, match=r"too_large.*MasterPose limit of 65536"):
         decode(b"\x91" * 100_000 + b"\xc0", MasterPose)  # never parsed
     # A Stats payload above a pose's limit is a valid Stats (its limit is 1 MiB).
     big = Stats(node="n", counters={f"c{i}": i for i in range(10_000)})
