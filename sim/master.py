@@ -40,7 +40,6 @@ tips and does not wait for the measured state (to record master poses alone).
 from __future__ import annotations
 
 import json
-import time
 from typing import Annotated, Any, ClassVar, Literal
 
 import msgspec
@@ -148,6 +147,7 @@ class MasterNode(Node):
     """Publishes the emulated surgeon's hands and the session events."""
 
     kind: ClassVar[str] = "master"
+    clock_role: ClassVar[str] = "participant"
     Params: ClassVar[type] = MasterParams
     params: MasterParams
 
@@ -192,9 +192,9 @@ class MasterNode(Node):
     def run(self) -> None:
         """Run the sequencer at ``rate_hz`` until the session ends (then stop the node)."""
         loop = self.params.make_loop(self.name)
-        t0 = time.monotonic()
+        t0 = self.now_ns()
         for _tick in self.loop_ticks(loop):
-            out = self.sequencer.update(time.monotonic() - t0, self._measured())
+            out = self.sequencer.update((self.now_ns() - t0) / 1e9, self._measured())
             self._step(out)
             if out.fault is not None:
                 raise SessionError(f"{out.fault.code}: {out.fault.detail}")
@@ -264,7 +264,7 @@ class MasterNode(Node):
         n = self.params.n_demos
         if event.event == "demo_start":
             facts = json.loads(event.detail)
-            self._demo_t0 = time.monotonic()
+            self._demo_t0 = self.now_ns() / 1e9
             self.log.info(
                 "demo %d/%d started: ic %s m, duration %.2f s (played %.2f s at speed %g)",
                 event.demo_index + 1, n, np.round(event.initial_condition, 4).tolist(),
@@ -275,7 +275,7 @@ class MasterNode(Node):
                 "demo %d/%d done in %.2f s",
                 event.demo_index + 1,
                 n,
-                time.monotonic() - self._demo_t0,
+                self.now_ns() / 1e9 - self._demo_t0,
             )
         elif event.event == "demo_abort":
             self.log.warning("demo %d/%d aborted: %s", event.demo_index + 1, n, event.detail)

@@ -22,6 +22,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from runtime.cli.clock import add_clock_arguments, clock_line, clock_overrides
+
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "record.toml"
 PROGRESS = re.compile(r"demo \d+/\d+ (started|done|aborted)|session: |placement|FAULT|ERROR")
 
@@ -47,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="rounds recording again the demonstrations not recorded completely (default 2)",
     )  # fmt: skip
     parser.add_argument("--verbose", action="store_true", help="echo every node's output")
+    add_clock_arguments(parser, "sim")
 
 
 def overrides(args: argparse.Namespace, only: list[int] | None = None) -> list[str]:
@@ -64,6 +67,7 @@ def overrides(args: argparse.Namespace, only: list[int] | None = None) -> list[s
         format_override("recorder.out_dir", out),
         format_override("system.output", out / "launch"),
         *([] if only is None else [format_override("master.only", only)]),
+        *clock_overrides(args),
         *args.overrides,
     ]
 
@@ -108,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
     if args.demos < 1 or args.retries < 0:
         print("lfd record: --demos must be at least 1 and --retries at least 0", file=sys.stderr)
         return EXIT_CONFIG
+    print(clock_line("record", args), flush=True)
     problem = folder_problem(args.out, args.task)
     if problem:
         print(f"lfd record: {problem}; nothing started", file=sys.stderr)

@@ -82,7 +82,6 @@ the shaft is not modelled (always 0).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from functools import partial
@@ -283,6 +282,7 @@ class SlaveNode(Node):
     """The simulated slave robot: setpoints in, measured state and faults out."""
 
     kind: ClassVar[str] = "slave"
+    clock_role: ClassVar[str] = "owner"
     Params: ClassVar[type] = SlaveParams
     params: SlaveParams
 
@@ -311,7 +311,8 @@ class SlaveNode(Node):
         self.watchdog = Watchdog(p.watchdog_s)
         self.limiter = FaultLimiter(p.fault_interval_s)
         self._sources = dict.fromkeys(ARMS, "hold")
-        self._publisher = self.publish_thread() if p.publish_thread else None
+        # no publisher thread in simulated time: every state belongs to its tick
+        self._publisher = self.publish_thread() if p.publish_thread and self.sim is None else None
         self.trigger = (
             InputTrigger(list(self.servo.values()), live_s=2.0 / p.rate_hz)
             if p.step_on_setpoint
@@ -336,9 +337,9 @@ class SlaveNode(Node):
         for n, _tick in enumerate(self.loop_ticks(loop, self.trigger)):
             self._handle_events()
             self._apply_setpoints()
-            self._check_watchdog(time.monotonic_ns() / 1e9)
+            self._check_watchdog(self.now_ns() / 1e9)
             state = self.core.step()
-            self._report_faults(state, time.monotonic_ns() / 1e9)
+            self._report_faults(state, self.now_ns() / 1e9)
             if n % p.publish_every == 0:
                 self._publish(state)
 
@@ -377,7 +378,7 @@ class SlaveNode(Node):
                 self.count("setpoints_ignored")
                 continue
             rx_ns = inbox.last_rx_ns
-            self.watchdog.feed(arm, (rx_ns if rx_ns is not None else time.monotonic_ns()) / 1e9)
+            self.watchdog.feed(arm, (rx_ns if rx_ns is not None else self.now_ns()) / 1e9)
             self._sources[arm] = sp.source
             if self.core.command(arm, np.asarray(sp.position)) is not None:
                 self.count("setpoints_refused")
@@ -417,7 +418,7 @@ class SlaveNode(Node):
     def _publish(self, state: SimState) -> None:
         """Both arms' states (and setpoints), stamped now; sent by the publisher thread."""
         op = self.operating_state
-        stamp = time.monotonic_ns()
+        stamp = self.now_ns()
         for i, arm in enumerate(ARMS):
             self._send(self.measured_pub[arm], partial(_slave_state, state, i, op), stamp)
             if self.setpoint_pub:

@@ -24,6 +24,8 @@ key                                       message             publisher -> subsc
 ``lfd/heartbeat/{node}``                  Heartbeat           every node, 1 Hz
 ``lfd/alive/{node}``                      (liveliness token)  every node
 ``lfd/replay/{node}``                     ReplayControl       any client -> replay node
+``lfd/clock/tick``                        Clock               clock owner -> participants
+``lfd/clock_ack/{node}``                  ClockAck            participant -> clock owner
 ========================================  ==================  ==============================
 
 ``arm`` is ``"right"`` or ``"left"``; node names match ``[A-Za-z0-9][A-Za-z0-9_-]*`` and
@@ -40,6 +42,8 @@ from typing import Any
 from runtime.bus.messages import (
     ARMS,
     Ack,
+    Clock,
+    ClockAck,
     EmergencyStop,
     FaultEvent,
     Heartbeat,
@@ -180,6 +184,20 @@ class Keys:
     def planner_plans(self) -> str:
         """Every :class:`PlanReply` the planner node served, published as it answers."""
         return f"{self._p}planner/plans"
+
+    # -- simulated time -----------------------------------------------------------------------
+
+    def clock(self) -> str:
+        """The sim clock's exchanges (:class:`Clock`), put by the clock owner."""
+        return f"{self._p}clock/tick"
+
+    def clock_ack(self, node: str) -> str:
+        """``node``'s answers to the sim clock (:class:`ClockAck`)."""
+        return f"{self._p}clock_ack/{check_node_name(node)}"
+
+    def clock_ack_all(self) -> str:
+        """Every participant's answers: ``{prefix}/clock_ack/*``."""
+        return f"{self._p}clock_ack/*"
 
     # -- per node -----------------------------------------------------------------------------
 
@@ -344,12 +362,14 @@ _FIXED_TYPES: dict[str, type[Message]] = {
     "planner/plan": PlanRequest,
     "planner/select": PlannerSelect,
     "planner/plans": PlanReply,
+    "clock/tick": Clock,
 }
 _PER_NODE_TYPES: dict[str, type[Message]] = {
     "stats": Stats,
     "fault": FaultEvent,
     "heartbeat": Heartbeat,
     "replay": ReplayControl,
+    "clock_ack": ClockAck,
 }
 _REPLY_TYPES: dict[str, type[Message]] = {
     "planner/plan": PlanReply,

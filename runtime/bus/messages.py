@@ -344,6 +344,9 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, kw_only=True)
     kind: str
     seq: Count
     stamp_ns: Count
+    tick: Count | msgspec.UnsetType = msgspec.UNSET
+    """Simulated time only: the tick of the sim clock in which the message was published
+    (absent on the wire otherwise, see docs/protocol.md, "Simulated time")."""
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -381,8 +384,8 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, kw_only=True)
     def _prepare(cls, d: dict[str, Any]) -> None:
         """Adjust the keyword arguments ``d`` in place before validation (override)."""
 
-    def stamped(self: M, seq: int, stamp_ns: int | None = None) -> M:
-        """A copy with a new ``seq`` and ``stamp_ns`` (now by default).
+    def stamped(self: M, seq: int, stamp_ns: int | None = None, tick: int | None = None) -> M:
+        """A copy with a new ``seq`` and ``stamp_ns`` (now by default), and ``tick`` when given.
 
         Parameters
         ----------
@@ -390,11 +393,15 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, frozen=True, kw_only=True)
             New sequence number (0 <= seq < 2**63).
         stamp_ns : int or None
             New ``time.monotonic_ns()`` stamp; ``None`` means now.
+        tick : int or None
+            The sim clock's tick (simulated time only); ``None`` keeps the message's own.
         """
         name = type(self).__name__
         seq = _count(seq, f"{name}.seq")
         stamp = time.monotonic_ns() if stamp_ns is None else _count(stamp_ns, f"{name}.stamp_ns")
-        return msgspec.structs.replace(self, seq=seq, stamp_ns=stamp)
+        if tick is None:
+            return msgspec.structs.replace(self, seq=seq, stamp_ns=stamp)
+        return msgspec.structs.replace(self, seq=seq, stamp_ns=stamp, tick=tick)
 
 
 def _count(value: Any, where: str) -> int:
@@ -1440,6 +1447,67 @@ class EmergencyStop(Message, kw_only=True):
     kind: Literal["estop"]
     source: NodeName
     reason: str = ""
+
+
+ManifestEntry = tuple[Key, Count]
+"""One publication of a tick: its concrete key and its ``seq``."""
+
+
+class Clock(Message, kw_only=True):
+    """One exchange of the sim clock, put by the clock owner on ``{prefix}/clock/tick``.
+
+    The base field ``tick`` is the first tick of the exchange. Every participant runs the
+    ticks ``tick .. tick + n_ticks - 1`` and answers with a :class:`ClockAck`
+    (docs/protocol.md, "Simulated time").
+
+    Parameters
+    ----------
+    n_ticks : int
+        Ticks in this exchange (>= 1); 0 in the hellos that precede tick 0 and in the
+        last Clock of a stopping owner.
+    step_ns : int
+        Simulated time of one tick (ns); tick ``k`` is at ``k * step_ns``.
+    manifest : list of (key, seq)
+        Every message the participants published in the previous exchange, in a fixed
+        order (participants by name, each in publication order): a participant waits until
+        it has received each one on its subscriptions before it runs this exchange.
+    """
+
+    KIND: ClassVar[str] = "clock"
+    MAX_BYTES: ClassVar[int] = REPORT_MAX_BYTES
+    kind: Literal["clock"]
+    n_ticks: Annotated[int, Meta(ge=0, le=1_000_000)]
+    step_ns: Annotated[int, Meta(ge=1, le=_INT64_MAX)]
+    manifest: list[ManifestEntry] = []
+    stopped: bool = False
+    """True in the last Clock of an owner that stops: no exchange follows."""
+
+
+class ClockAck(Message, kw_only=True):
+    """A participant's answer to one :class:`Clock` exchange, on ``{prefix}/clock/ack/{node}``.
+
+    The base field ``tick`` is the first tick of the exchange answered.
+
+    Parameters
+    ----------
+    node : str
+        The participant.
+    n_ticks : int
+        The answered Clock's ``n_ticks`` (0: the answer to a hello).
+    published : list of (key, seq)
+        What it published during the exchange, in publication order.
+    leaving : bool
+        True when the participant leaves the run (its session is over): the owner stops
+        waiting for it.
+    """
+
+    KIND: ClassVar[str] = "clock_ack"
+    MAX_BYTES: ClassVar[int] = REPORT_MAX_BYTES
+    kind: Literal["clock_ack"]
+    node: NodeName
+    n_ticks: Annotated[int, Meta(ge=0, le=1_000_000)]
+    published: list[ManifestEntry] = []
+    leaving: bool = False
 
 
 for _cls in list(_REGISTRY.values()):  # single-threaded, at import: see _decoder

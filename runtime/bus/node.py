@@ -121,6 +121,7 @@ from runtime.bus.messages import (
     decode,
     encode,
 )
+from runtime.bus.simtime import SimClockError, SimTime, peek_tick
 from runtime.bus.zenoh_config import ZenohSection
 from runtime.control.loop import (
     FixedRateLoop,
@@ -128,6 +129,7 @@ from runtime.control.loop import (
     TickInfo,
     set_process_realtime,
 )
+from runtime.control.simclock import ClockSpec, rate_divisor
 
 __all__ = [
     "ENTRY_POINT_GROUP",
@@ -349,6 +351,8 @@ class NodeContext:
         ``DEBUG``, ``INFO``, ``WARNING``, ``ERROR`` or ``CRITICAL``.
     heartbeat_hz : float
         Rate of the heartbeat and stats messages.
+    clock : ClockSpec or None
+        The sim clock of the launch (:mod:`runtime.control.simclock`); None: the wall clock.
     """
 
     prefix: str = "lfd"
@@ -358,6 +362,7 @@ class NodeContext:
     config_path: Path | None = None
     log_level: str = "INFO"
     heartbeat_hz: float = 1.0
+    clock: ClockSpec | None = None
 
     def __post_init__(self) -> None:
         check_prefix(self.prefix)
@@ -418,10 +423,17 @@ class Pub(Generic[M]):
     Made by :meth:`Node.publisher`; thread-safe.
     """
 
-    def __init__(self, publisher: zenoh.Publisher, key: str, msg_type: type[M] | None) -> None:
+    def __init__(
+        self,
+        publisher: zenoh.Publisher,
+        key: str,
+        msg_type: type[M] | None,
+        sim: SimTime | None = None,
+    ) -> None:
         self._pub = publisher
         self.key = key
         self.msg_type = msg_type
+        self._sim = sim
         self._lock = threading.Lock()
         self._seq = 0
         self.sent = 0
@@ -440,6 +452,9 @@ class Pub(Generic[M]):
         stamp_ns : int or None
             With ``restamp``: this stamp instead of now (the time the state was measured,
             when it is sent later by a :class:`PublishThread`).
+
+        In simulated time a message put during a tick of the clock's thread carries the
+        tick and is stamped with its simulated time (:mod:`runtime.bus.simtime`).
         """
         if self.msg_type is not None and type(msg) is not self.msg_type:
             raise TypeError(
@@ -447,7 +462,11 @@ class Pub(Generic[M]):
             )
         with self._lock:
             if restamp:
-                msg = msg.stamped(self._seq, stamp_ns)
+                tick = None
+                if self._sim is not None:
+                    tick, sim_ns = self._sim.note(self.key, self._seq)
+                    stamp_ns = stamp_ns if sim_ns is None else sim_ns
+                msg = msg.stamped(self._seq, stamp_ns, tick)
                 self._seq += 1
             self._pub.put(encode(msg))
             self.sent += 1
@@ -483,6 +502,11 @@ class _Queue(Generic[M]):
         self.dropped = 0
         self.last_rx_ns: int | None = None
         self._wakeups: list[threading.Event] = []  # set on every push (InputTrigger)
+        self._now_ns: Callable[[], int] = time.monotonic_ns
+        self._sim: SimTime | None = None  # simulated time: tick-stamped items are held
+        self._held: list[tuple[int, str, int, int, M]] = []  # tick, key, seq, arrival, item
+        self._arrived: dict[tuple[str, int], int] = {}
+        self._arrivals = 0
 
     def _push(self, item: M) -> None:
         with self._cond:
@@ -491,10 +515,46 @@ class _Queue(Generic[M]):
             self._items.append(item)
             self._latest = item
             self.received += 1
-            self.last_rx_ns = time.monotonic_ns()
+            self.last_rx_ns = self._now_ns()
             self._cond.notify()
         for event in self._wakeups:
             event.set()
+
+    def _offer(self, key: str, seq: int, tick: int | None, item: M) -> None:
+        """An arrived item: pushed now, or held until its tick is due (simulated time)."""
+        sim = self._sim
+        if sim is None or tick is None:
+            self._push(item)
+            return
+        with self._cond:
+            self._arrivals += 1
+            self._held.append((tick, key, seq, self._arrivals, item))
+            self._arrived[(key, seq)] = self._arrived.get((key, seq), 0) + 1
+        sim.arrived()
+
+    def _release(self, upto_tick: int, now_ns: int, order: Mapping[tuple[str, int], int]) -> None:
+        """Push the held items published up to ``upto_tick``, in ``order`` (the manifest)."""
+        if not self._held:
+            return
+        with self._cond:
+            due = [h for h in self._held if h[0] <= upto_tick]
+            if not due:
+                return
+            self._held = [h for h in self._held if h[0] > upto_tick]
+            for h in due:
+                left = self._arrived[(h[1], h[2])] - 1
+                if left:
+                    self._arrived[(h[1], h[2])] = left
+                else:
+                    del self._arrived[(h[1], h[2])]
+        last = len(order)
+        due.sort(key=lambda h: (h[0], order.get((h[1], h[2]), last), h[3]))
+        for h in due:
+            self._push(self._delivered(h[4], now_ns))
+
+    def _delivered(self, item: M, now_ns: int) -> M:
+        """The item as delivered at ``now_ns`` (a raw sample takes it as reception time)."""
+        return item
 
     @property
     def latest(self) -> M | None:
@@ -534,7 +594,7 @@ class _Queue(Generic[M]):
     def age_s(self) -> float | None:
         """Seconds since the last item arrived (None before the first)."""
         last = self.last_rx_ns
-        return None if last is None else (time.monotonic_ns() - last) / 1e9
+        return None if last is None else (self._now_ns() - last) / 1e9
 
 
 class Inbox(_Queue[M]):
@@ -661,6 +721,9 @@ class RawInbox(_Queue[RawSample]):
         super().__init__(mode, stopping)
         self.key = key
 
+    def _delivered(self, item: RawSample, now_ns: int) -> RawSample:
+        return RawSample(item.key, item.payload, now_ns)
+
 
 # ============================================================================================
 # The node
@@ -695,6 +758,10 @@ class Node:
 
     kind: ClassVar[str] = ""
     Params: ClassVar[type] = NoParams
+    clock_role: ClassVar[Literal["owner", "participant", "none"]] = "none"
+    """Its part in a sim-clock launch (:mod:`runtime.bus.simtime`): the kind that owns the
+    clock (the slave), one that answers every exchange, or none (it runs on the wall clock
+    and takes messages as they come)."""
 
     def __init__(self, name: str, params: Any = None, context: NodeContext | None = None) -> None:
         self.name = check_node_name(name)
@@ -728,6 +795,7 @@ class Node:
         self._publish_thread: PublishThread | None = None
         self._rt: tuple[int, int] | None = None  # (requested, applied or 0) SCHED_FIFO
         self._started_ns = time.monotonic_ns()
+        self.sim: SimTime | None = None
 
     # ----------------------------------------------------------------- to override
 
@@ -766,8 +834,13 @@ class Node:
         latency); ``congestion="block"`` never drops when the link is congested (use it for
         data that must arrive, e.g. trajectories); ``priority`` is a Zenoh priority name
         (``real_time``, ``interactive_high``, ..., ``data``, ``background``).
+
+        In simulated time every publisher blocks (nothing may be dropped: the clock waits
+        for every message its manifest names).
         """
         session = self._require_session()
+        if self.sim is not None:
+            congestion = "block"
         if priority not in _PRIORITIES:
             raise ValueError(f"priority: expected one of {list(_PRIORITIES)}, got {priority!r}")
         if congestion not in _CONGESTION:
@@ -778,7 +851,7 @@ class Node:
             priority=_PRIORITIES[priority],
             express=express,
         )
-        pub: Pub[M] = Pub(zpub, key, msg_type)
+        pub: Pub[M] = Pub(zpub, key, msg_type, self.sim)
         self._pubs.append(pub)
         return pub
 
@@ -795,6 +868,8 @@ class Node:
         """
         session = self._require_session()
         inbox: Inbox[M] = Inbox(key, msg_type, mode, self.stopping)
+        if self.sim is not None:
+            self.sim.gate(inbox)
         rejects, keys = self.rejects, self.keys
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -806,7 +881,8 @@ class Node:
             except Exception as exc:  # never let a payload kill Zenoh's thread or the node
                 rejects.record(str(sample.key_expr), exc)
                 return
-            inbox._push(msg)
+            tick = msg.tick
+            inbox._offer(str(sample.key_expr), msg.seq, tick if type(tick) is int else None, msg)
 
         handler = zenoh.handlers.Callback(on_sample, indirect=indirect)
         self._zsubs.append(session.declare_subscriber(key, handler))
@@ -823,11 +899,18 @@ class Node:
         """Subscribe to ``key_expr`` (wildcards allowed) without decoding."""
         session = self._require_session()
         inbox = RawInbox(key_expr, mode, self.stopping)
+        if self.sim is not None:
+            self.sim.gate(inbox)
 
         def on_sample(sample: zenoh.Sample) -> None:
-            inbox._push(
-                RawSample(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns())
-            )
+            payload = sample.payload.to_bytes()
+            key = str(sample.key_expr)
+            item = RawSample(key, payload, inbox._now_ns())
+            if inbox._sim is None:
+                inbox._push(item)
+                return
+            seq, tick = peek_tick(payload)
+            inbox._offer(key, seq, tick, item)
 
         self._zsubs.append(session.declare_subscriber(key_expr, on_sample))
         self._inboxes.append(inbox)
@@ -936,6 +1019,14 @@ class Node:
         out["rejected"] = total
         return out
 
+    def now_ns(self) -> int:
+        """The node's time (ns): the sim clock's in simulated time, else ``time.monotonic_ns()``.
+
+        Every decision of a node that may run in simulated time reads this, never the wall
+        clock."""
+        sim = self.sim
+        return time.monotonic_ns() if sim is None else sim.now_ns()
+
     def loop_ticks(
         self, loop: FixedRateLoop, trigger: InputTrigger | None = None
     ) -> Iterator[TickInfo]:
@@ -947,7 +1038,19 @@ class Node:
         A snapshot of the loop statistics is taken in the loop's own thread (so its CPU
         fraction is the loop thread's) once per heartbeat period, after the tick's body, and
         published by the heartbeat thread; a summary line is logged at shutdown.
+
+        In simulated time the sim clock gives the ticks instead (every ``1 / rate_hz`` of
+        simulated time, :meth:`runtime.bus.simtime.SimTime.ticks`); ``trigger`` is unused.
         """
+        if self.sim is not None:
+            divisor = rate_divisor(loop.rate_hz, self.sim.step_ns)
+            if divisor is None:
+                raise ValueError(
+                    f"rate_hz {loop.rate_hz:g}: not a whole number of sim-clock steps of "
+                    f"{self.sim.step_ns / 1e6:g} ms"
+                )
+            yield from self.sim.ticks(divisor)
+            return
         self.attach_loop(loop)
         self._make_realtime(loop)
         period_ns = int(1e9 / self.context.heartbeat_hz)
@@ -1026,6 +1129,9 @@ class Node:
                     self._start()
                     if not self.stopping.is_set():
                         self.run()
+                except SimClockError as exc:
+                    self.log.error("%s", exc)
+                    code = 1
                 except Exception:
                     self.log.exception("node failed")
                     code = 1
@@ -1043,6 +1149,11 @@ class Node:
 
     def _start(self) -> None:
         session = self._require_session()
+        clock = self.context.clock
+        if clock is not None and (self.name == clock.owner or self.name in clock.participants):
+            self.sim = SimTime(
+                clock, self.name, self.keys, session, self.stopping, self.log, self.rejects
+            )
         self._hb_pub = self.publisher(self.keys.heartbeat(self.name), Heartbeat)
         self._stats_pub = self.publisher(self.keys.stats(self.name), Stats)
         self._state_pub = self.publisher(

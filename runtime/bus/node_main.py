@@ -12,7 +12,10 @@ The launcher writes one spec file per node::
       "log_level": "INFO",
       "system_name": "teleop",               # optional
       "config_path": "configs/teleop.toml",  # optional
-      "heartbeat_hz": 1.0                    # optional
+      "heartbeat_hz": 1.0,                   # optional
+      "clock": {"step_ns": 1000000, "exchange_ticks": 5, "realtime_factor": 0.0,
+                "guard_s": 5.0, "owner": "slave", "participants": ["master", ...]}
+                                             # optional: the sim clock (runtime.control.simclock)
     }
 
 Exit codes: 0 after a clean shutdown (SIGINT, SIGTERM, or ``run`` returned), 1 when the node
@@ -54,6 +57,7 @@ OPTIONAL_KEYS = (
     "system_name",
     "config_path",
     "heartbeat_hz",
+    "clock",
 )
 
 
@@ -85,7 +89,7 @@ def load_spec(path: Path) -> dict[str, Any]:
         raise SpecError(
             f"{path}: log_level: expected one of {LOG_LEVELS}, got {spec['log_level']!r}"
         )
-    for key in ("params", "zenoh"):
+    for key in ("params", "zenoh", "clock"):
         if key in spec and not isinstance(spec[key], dict):
             raise SpecError(f"{path}: {key}: expected an object, got {spec[key]!r}")
     return spec
@@ -99,13 +103,22 @@ def build_node(spec: dict[str, Any], where: str = "spec") -> Node:
     SpecError
         For anything wrong in the spec, with ``where`` and the key in the message.
     """
+    import msgspec
+
     from runtime.bus.node import NodeContext, build_params, get_node_kind
     from runtime.bus.zenoh_config import ZenohSection
+    from runtime.control.simclock import ClockSpec
 
     try:
         cls = get_node_kind(spec["kind"])
         params = build_params(cls.Params, spec.get("params") or {}, f"{where}: params")
         zenoh_section = ZenohSection.from_dict(spec.get("zenoh") or {}, f"{where}: zenoh")
+        clock = None
+        if spec.get("clock") is not None:
+            try:
+                clock = msgspec.convert(spec["clock"], ClockSpec)
+            except msgspec.ValidationError as exc:
+                raise SpecError(f"{where}: clock: {exc}") from None
         context = NodeContext(
             prefix=spec.get("prefix", "lfd"),
             zenoh=zenoh_section,
@@ -114,6 +127,7 @@ def build_node(spec: dict[str, Any], where: str = "spec") -> Node:
             config_path=Path(spec["config_path"]) if spec.get("config_path") else None,
             log_level=spec.get("log_level", "INFO"),
             heartbeat_hz=spec.get("heartbeat_hz", 1.0),
+            clock=clock,
         )
         return cls(spec["name"], params, context)
     except SpecError:

@@ -27,6 +27,10 @@ launcher does when a node fails::
     hang_timeout_s = 10.0     # a running node without a heartbeat this long is hung: killed,
                               # then on_failure (0 = not watched; else at least 2 s)
 
+    [clock]                   # the clock of the whole launch (runtime.control.simclock)
+    mode = "real"             # or "sim": simulated time in lock-step with the slave
+    realtime_factor = 0.0     # sim: 0 = as fast as possible, 1 = real time, r = r times
+
     [nodes.slave]             # one table per node, named by the table; start order = file order
     kind = "slave"            # a node kind of the entry-point group lfd.nodes, or "module:Class"
     rate_hz = 1000            # the kind's parameters, flat in the table
@@ -40,7 +44,7 @@ node receives the absolute path. Parameters marked
 ``planner = True`` must name a registered planner (``lfd planners``).
 
 Overrides (``lfd launch x.toml --set slave.rate_hz=500``): ``KEY=VALUE`` where ``KEY`` is a
-TOML dotted key: ``system.*``, ``zenoh.*``, ``launch.*``, or ``NODE.PARAM`` (short for
+TOML dotted key: ``system.*``, ``zenoh.*``, ``launch.*``, ``clock.*``, or ``NODE.PARAM`` (short for
 ``nodes.NODE.PARAM``), and ``VALUE`` is parsed as a TOML value (``500``, ``true``,
 ``["tcp/127.0.0.1:7447"]``), falling back to a plain string (``--set planner.name=nearest``).
 An override cannot create a node.
@@ -62,7 +66,7 @@ import json
 import re
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
@@ -74,9 +78,10 @@ from runtime.bus import tables
 from runtime.bus.keys import MAX_NODE_NAME, KeyExprError, check_node_name, check_prefix
 from runtime.bus.tables import Wording
 from runtime.bus.zenoh_config import ZENOH_WORDING, ZenohSection, port_in_use
+from runtime.control.simclock import ClockSection, ClockSpec, rate_divisor
 from runtime.launch.paths import output_dir_problem
 
-SECTIONS = ("system", "zenoh", "launch", "nodes")
+SECTIONS = ("system", "zenoh", "launch", "clock", "nodes")
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 FAILURE_POLICIES = ("stop", "restart")
 _NODE_RESERVED = ("kind",)
@@ -161,6 +166,7 @@ class NodeConfig:
     name: str
     kind: str
     params: Any
+    clock_role: str = "none"
 
     def params_dict(self) -> dict[str, Any]:
         """Every parameter (defaults included) as JSON-able data, for the node's spec."""
@@ -191,6 +197,28 @@ class LaunchConfig:
     launch: LaunchSection
     nodes: tuple[NodeConfig, ...]
     overrides: tuple[str, ...] = ()
+    clock: ClockSection = field(default_factory=ClockSection)
+
+    @property
+    def sim(self) -> bool:
+        """Whether the launch runs in simulated time."""
+        return self.clock.mode == "sim"
+
+    def clock_spec(self) -> ClockSpec | None:
+        """What every node of a sim-clock launch receives (None with the real clock)."""
+        if not self.sim:
+            return None
+        owner = _clock_owner(self.clock, self.nodes)
+        assert owner is not None  # validated
+        takers = [n.name for n in self.nodes if n.clock_role != "none" and n.name != owner]
+        return ClockSpec(
+            step_ns=self.clock.step_ns,
+            exchange_ticks=self.clock.exchange_ticks,
+            realtime_factor=self.clock.realtime_factor,
+            guard_s=self.clock.guard_s,
+            owner=owner,
+            participants=tuple(sorted({*takers, *self.clock.clients})),
+        )
 
     def node(self, name: str) -> NodeConfig:
         """The node called ``name`` (``KeyError`` if there is none)."""
@@ -207,6 +235,7 @@ class LaunchConfig:
             "system": tables.to_builtins(self.system),
             "zenoh": self.zenoh.to_dict(),
             "launch": tables.to_builtins(self.launch),
+            "clock": tables.to_builtins(self.clock),
             "nodes": {n.name: {"kind": n.kind, **n.params_dict()} for n in self.nodes},
         }
 
@@ -321,14 +350,17 @@ def validate(
     system = _system_section(data.get("system", {}), path, check)
     zenoh = _zenoh_section(data.get("zenoh", {}), check)
     launch = _launch_section(data.get("launch", {}), check)
+    clock = _clock_section(data.get("clock", {}), check)
     nodes = _node_sections(
         data.get("nodes"), path, check, system.output if system is not None else None
     )
+    if clock is not None and launch is not None and not errors:
+        _check_clock(clock, launch, nodes, check)
     if zenoh is not None and not errors:
         _probe_ports(zenoh, check)
     if errors:
         raise ConfigError(_annotate(errors, applied))
-    assert system is not None and zenoh is not None and launch is not None
+    assert system is not None and zenoh is not None and launch is not None and clock is not None
     return LaunchConfig(
         path=path.resolve(),
         system=system,
@@ -336,6 +368,7 @@ def validate(
         launch=launch,
         nodes=tuple(nodes),
         overrides=tuple(overrides),
+        clock=clock,
     )
 
 
@@ -422,7 +455,7 @@ def _apply_overrides(
 
 def _check_node_override(nodes: Any, keys: list[str]) -> str | None:
     if len(keys) < 3:
-        return "expected NODE.PARAM=VALUE (or system.*, zenoh.*, launch.*)"
+        return "expected NODE.PARAM=VALUE (or system.*, zenoh.*, launch.*, clock.*)"
     names = list(nodes) if isinstance(nodes, dict) else []
     if keys[1] not in names:
         return f"no node {keys[1]!r} in the launch file{_suggest(keys[1], names)}" + (
@@ -528,6 +561,55 @@ def _launch_section(raw: Any, check: _Checker) -> LaunchSection | None:
     return check.convert(known, LaunchSection, "launch", SECTION_WORDING)
 
 
+def _clock_section(raw: Any, check: _Checker) -> ClockSection | None:
+    table = check.table(raw, "clock")
+    if table is None:
+        return None
+    fields = tables.field_names(ClockSection)
+    check.unknown_keys(table, fields, "clock")
+    known = {k: v for k, v in table.items() if k in fields}
+    return check.convert(known, ClockSection, "clock", SECTION_WORDING)
+
+
+def _clock_owner(clock: ClockSection, nodes: Sequence[NodeConfig]) -> str | None:
+    if clock.owner:
+        return clock.owner if any(n.name == clock.owner for n in nodes) else None
+    owners = [n.name for n in nodes if n.clock_role == "owner"]
+    return owners[0] if len(owners) == 1 else None
+
+
+def _check_clock(
+    clock: ClockSection, launch: LaunchSection, nodes: Sequence[NodeConfig], check: _Checker
+) -> None:
+    """A sim-clock launch: one owner, loop rates on the step, no restarts."""
+    if clock.mode != "sim":
+        return
+    if _clock_owner(clock, nodes) is None:
+        owners = [n.name for n in nodes if n.clock_role == "owner"]
+        if clock.owner:
+            found = f"no node is called {clock.owner!r}"
+        elif owners:
+            found = f"{len(owners)} nodes could ({', '.join(owners)}): name one in clock.owner"
+        else:
+            found = "no node of the launch owns clocks (a slave)"
+        check.error("clock.owner", f'mode = "sim" needs one node that owns the clock: {found}')
+    if launch.on_failure == "restart":
+        check.error(
+            "launch.on_failure",
+            '"restart" cannot rejoin a sim-clock run (clock.mode = "sim"): use "stop"',
+        )
+    for node in nodes:
+        rate = getattr(node.params, "rate_hz", None)
+        if node.clock_role == "none" or not isinstance(rate, int | float):
+            continue
+        if rate_divisor(float(rate), clock.step_ns) is None:
+            check.error(
+                f"nodes.{node.name}.rate_hz",
+                f"{rate:g} Hz is not a whole number of sim-clock steps of {clock.step_s:g} s "
+                "(clock.step_s)",
+            )
+
+
 def _zenoh_section(raw: Any, check: _Checker) -> ZenohSection | None:
     table = check.table(raw, "zenoh")
     if table is None:
@@ -619,11 +701,19 @@ def _node_section(name: str, raw: Any, context: _NodeContext, check: _Checker) -
     cls = _resolve_kind(kind, f"{key}.kind", context, check)
     if cls is None:
         return None
+    if "clock" in table and "clock" not in tables.field_names(cls.Params):  # type: ignore[attr-defined]
+        check.error(
+            f"{key}.clock",
+            "the clock is one table for the whole launch: set [clock] mode (or --set "
+            "clock.mode=sim), not a node's own clock",
+        )
+        return None
     params_raw = {k: v for k, v in table.items() if k not in _NODE_RESERVED}
     params = _node_params(cls, params_raw, key, context, check)
     if params is None or len(check.errors) > n_errors:
         return None
-    return NodeConfig(name=name, kind=kind, params=params)
+    role = getattr(cls, "clock_role", "none")
+    return NodeConfig(name=name, kind=kind, params=params, clock_role=role)
 
 
 def _resolve_kind(kind: Any, key: str, context: _NodeContext, check: _Checker) -> type | None:

@@ -64,6 +64,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
+import msgspec
+
 from runtime.bus.zenoh_config import open_bus_warnings
 
 if TYPE_CHECKING:
@@ -221,6 +223,8 @@ class Launcher:
             for node in config.nodes
         ]
         self.by_name = {r.name: r for r in self.runs}
+        spec = config.clock_spec()
+        self._clock = None if spec is None else msgspec.to_builtins(spec)
         self.stats: dict[str, dict[str, Any]] = {}
         self.last_beat: dict[str, float] = {}  # node -> time.monotonic() of its last heartbeat
         self.first_stats: dict[str, dict[str, Any]] = {}
@@ -445,6 +449,7 @@ class Launcher:
             "log_level": self.config.system.log_level,
             "system_name": self.config.system.name,
             "config_path": str(self.config.path),
+            **({"clock": self._clock} if self._clock is not None else {}),
         }
 
     # -- processes -------------------------------------------------------------------------

@@ -85,7 +85,6 @@ callers and equal stamps.
 
 from __future__ import annotations
 
-import time
 from typing import Annotated, ClassVar, Literal
 
 import numpy as np
@@ -236,6 +235,7 @@ class InterpolatorNode(Node):
     """Fixed-rate Ruckig interpolation from master poses or trajectories to slave setpoints."""
 
     kind: ClassVar[str] = "interpolator"
+    clock_role: ClassVar[str] = "participant"
     Params: ClassVar[type] = InterpolatorParams
     params: InterpolatorParams
 
@@ -305,7 +305,7 @@ class InterpolatorNode(Node):
         p = self.params
         loop = p.make_loop(self.name)
         lock = None
-        if p.mode == "teleop" and p.phase_lead_us > 0:
+        if p.mode == "teleop" and p.phase_lead_us > 0 and self.sim is None:
             lock = PhaseLock(
                 loop.period_ns,
                 int(p.phase_lead_us * 1e3),
@@ -318,7 +318,7 @@ class InterpolatorNode(Node):
             if steps > 1:
                 self.count("catch_up_steps", steps - 1)
             self._fresh_rx_ns = None
-            self.step(time.monotonic_ns() / 1e9, min(max(steps, 1), p.max_catch_up_ticks))
+            self.step(self.now_ns() / 1e9, min(max(steps, 1), p.max_catch_up_ticks))
             if lock is not None and self._fresh_rx_ns is not None:
                 wait_ns = tick.now_ns - self._fresh_rx_ns
                 self._pose_wait_us = wait_ns / 1e3
@@ -491,7 +491,7 @@ class InterpolatorNode(Node):
                 self.mappers[arm].reset()
                 continue
             self._start_from_measured(arm)
-            rx_s = (rx_ns if rx_ns is not None else time.monotonic_ns()) / 1e9
+            rx_s = (rx_ns if rx_ns is not None else self.now_ns()) / 1e9
             stamp_s = self.mappers[arm].map(msg.stamp_ns / 1e9, rx_s)
             self.core.set_target(arm, msg.position, stamp_s)
 

@@ -102,6 +102,7 @@ from msgspec import Meta
 from runtime.bus.folder_lock import RECORDER_LOCK, FolderBusy, FolderLock
 from runtime.bus.messages import MessageError, SessionEvent
 from runtime.bus.node import Node, RawInbox, RawSample, params_as_dict
+from runtime.bus.simtime import SimTime
 from runtime.recording import RecordingError, SessionWriter, claim_folder, make_session_metadata
 from runtime.recording.demonstrations import LEARNED_KEYS
 from runtime.recording.format import COMPRESSIONS, peek_header
@@ -211,6 +212,7 @@ class RecorderNode(Node):
     """Record raw payloads of the configured keys into MCAP files (see the module docstring)."""
 
     kind: ClassVar[str] = "recorder"
+    clock_role: ClassVar[str] = "participant"
     Params: ClassVar[type] = RecorderParams
     params: RecorderParams
 
@@ -266,6 +268,9 @@ class RecorderNode(Node):
         p = self.params
         if not p.split_on_events:
             self._open(p.session_file.format(**_PATTERN_FIELDS), mode="session")
+        if self.sim is not None:
+            self._run_sim(self.sim)
+            return
         wake_s = min(0.02, p.flush_interval_s / 2)
         last_ns = time.monotonic_ns()
         while not self.stopping.is_set():
@@ -280,6 +285,19 @@ class RecorderNode(Node):
             if self.writer is not None:
                 self.writer.maybe_flush()
         self._handle(self._collect(0.0))
+        self._close("stopped", f"recorder stopped ({self.stop_reason or 'requested'})")
+
+    def _run_sim(self, sim: SimTime) -> None:
+        """Simulated time: write what each exchange delivered (log time = its tick's time);
+        at the end what is still held too. No stall can hide a message: the clock waits."""
+        for _tick in sim.ticks(sim.n):
+            batch = self.inbox.drain()
+            if batch:
+                self._handle(batch)
+            if self.writer is not None:
+                self.writer.maybe_flush()
+        sim.release_all()
+        self._handle(self.inbox.drain())
         self._close("stopped", f"recorder stopped ({self.stop_reason or 'requested'})")
 
     def teardown(self) -> None:

@@ -16,6 +16,8 @@ from runtime.bus.messages import (
     SESSION_EVENTS,
     SEVERITIES,
     Ack,
+    Clock,
+    ClockAck,
     EmergencyStop,
     FaultEvent,
     Heartbeat,
@@ -54,6 +56,7 @@ def vec(n: int) -> st.SearchStrategy[tuple[float, ...]]:
 
 VARVEC = st.lists(FLOAT, min_size=1, max_size=8).map(tuple)
 COMMON = {"seq": COUNT, "stamp_ns": COUNT}
+KEYS = ("lfd/slave/right/servo_cp", "lfd/master/left/measured_cp", "lfd/session/event")
 
 
 @st.composite
@@ -213,6 +216,24 @@ STRATEGIES: dict[type[Message], st.SearchStrategy[Message]] = {
         )
     ),
     EmergencyStop: st.builds(EmergencyStop, source=NAME, reason=TEXT, **COMMON),
+    Clock: st.builds(
+        Clock,
+        tick=COUNT,
+        n_ticks=st.integers(0, 1000),
+        step_ns=st.integers(1, 10**8),
+        manifest=st.lists(st.tuples(st.sampled_from(KEYS), COUNT), max_size=6),
+        stopped=st.booleans(),
+        **COMMON,
+    ),
+    ClockAck: st.builds(
+        ClockAck,
+        tick=COUNT,
+        node=NAME,
+        n_ticks=st.integers(0, 1000),
+        published=st.lists(st.tuples(st.sampled_from(KEYS), COUNT), max_size=6),
+        leaving=st.booleans(),
+        **COMMON,
+    ),
     ReplayControl: st.builds(
         ReplayControl,
         command=st.sampled_from(REPLAY_COMMANDS),

@@ -18,6 +18,8 @@ from runtime.bus.messages import (
     SCHEMA_VERSION,
     SMALL_MAX_BYTES,
     Ack,
+    Clock,
+    ClockAck,
     EmergencyStop,
     FaultEvent,
     Heartbeat,
@@ -116,6 +118,22 @@ EXAMPLES: list[Message] = [
         coverage_radius=(0.024,),
     ),
     ReplayControl(seq=15, stamp_ns=150, command="step", count=3),
+    Clock(
+        seq=16,
+        stamp_ns=5_000_000,
+        tick=5,
+        n_ticks=5,
+        step_ns=1_000_000,
+        manifest=[("lfd/slave/right/servo_cp", 4)],
+    ),
+    ClockAck(
+        seq=17,
+        stamp_ns=5_000_000,
+        tick=5,
+        node="master",
+        n_ticks=5,
+        published=[("lfd/master/right/measured_cp", 1)],
+    ),
 ]
 
 
@@ -556,7 +574,7 @@ def _doc_sections() -> dict[str, tuple[str, str]]:
 def test_protocol_doc_lists_every_kind_and_field() -> None:
     sections = _doc_sections()
     assert set(sections) == set(message_types())
-    common = {"v", "kind", "seq", "stamp_ns"}
+    common = {"v", "kind", "seq", "stamp_ns", "tick"}
     for msg in EXAMPLES:
         cls_name, section = sections[msg.KIND]
         assert cls_name == type(msg).__name__
