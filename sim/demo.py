@@ -36,6 +36,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from runtime.cli.clock import add_clock_arguments, clock_line
+
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 DEMO_DONE = re.compile(r"demo (\d+)/(\d+) (done|aborted)")
 EXEC_DONE = re.compile(r"execution (\d+)/(\d+) (\w+): (.*)")
@@ -54,6 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record-config", type=Path, default=CONFIGS / "record.toml")
     parser.add_argument("--run-config", type=Path, default=CONFIGS / "run.toml")
     parser.add_argument("--verbose", action="store_true", help="echo every node's output")
+    add_clock_arguments(parser, "sim")
 
 
 class Clock:
@@ -99,7 +102,7 @@ def record(task: str, args: argparse.Namespace, clock: Clock) -> int:
     sessions = args.out / "sessions" / task
     opts = argparse.Namespace(
         task=task, demos=args.demos, out=sessions, seed=args.seed, speed=1.0, overrides=[],
-        retries=2,
+        retries=2, clock=args.clock, realtime_factor=args.realtime_factor,
     )  # fmt: skip
     launch_dir = (args.out / "launch" / f"record-{task}").resolve()
     sets = [f'system.output="{launch_dir}"']
@@ -144,7 +147,7 @@ def execute(task: str, model: Path, args: argparse.Namespace, clock: Clock) -> l
     opts = argparse.Namespace(
         task=task, model=model, initial=[], random=args.executions, seed=args.seed + 1,
         out=args.out / "run" / task, sessions=args.out / "sessions" / task, overrides=[],
-        reset_after_fault=True,
+        reset_after_fault=True, clock=args.clock, realtime_factor=args.realtime_factor,
     )  # fmt: skip
     ics, shortest = runner.model_facts(model)
     wanted = runner.initial_conditions(opts, ics)
@@ -175,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
     """``lfd demo``: record, learn, execute per task; evaluation beside it; the table."""
     from sim.execution_report import figure, format_summary, format_table, rows, summary
 
+    print(clock_line("demo", args), flush=True)
     clock = Clock()
     args.out.mkdir(parents=True, exist_ok=True)
     evaluation = start_eval(args)

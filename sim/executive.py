@@ -36,7 +36,7 @@ import dataclasses
 import json
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
@@ -207,6 +207,7 @@ class ExecutiveNode(Node):
     """Performs autonomous executions: place, plan, retime, execute, judge."""
 
     kind: ClassVar[str] = "executive"
+    clock_role: ClassVar[str] = "participant"
     Params: ClassVar[type] = ExecutiveParams
     params: ExecutiveParams
 
@@ -233,6 +234,8 @@ class ExecutiveNode(Node):
         self.halted: str | None = None
         self.halted_by_fault = False
         self.results: list[dict[str, Any]] = []
+        self._ticks: Iterator[Any] | None = None  # the sim clock's ticks (simulated time)
+        self._requests = 0
         self.log.info(
             "executive: %d execution(s) of %s, completion %.0f %% of the shortest demonstration",
             len(p.initial_conditions), p.task, 100 * p.completion_ratio,
@@ -271,7 +274,8 @@ class ExecutiveNode(Node):
             self._sleep(p.pause_s)
         self._write_results()
         self.request_stop("executions complete")
-
+        if self._ticks is not None:
+            self._ticks.close()  # leaves the sim clock
     def _reset_after_fault(self) -> None:
         """Rest, then the ``reset`` SessionEvent that releases the interpolator and the slave."""
         self._sleep(0.5)
@@ -325,8 +329,10 @@ class ExecutiveNode(Node):
 
     def _plan(self, ic: np.ndarray) -> PlanReply:
         p = self.params
+        self._requests += 1
+        tag = uuid.uuid4().hex[:8] if self.sim is None else str(self._requests)  # deterministic
         request = PlanRequest(
-            request_id=f"{self.name}-{uuid.uuid4().hex[:8]}",
+            request_id=f"{self.name}-{tag}",
             initial_condition=tuple(float(x) for x in ic),
             task=p.task,
             planner=p.planner,
@@ -439,7 +445,7 @@ class ExecutiveNode(Node):
         return motion
 
     def _wait(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
+        deadline = self.now_ns() + int(timeout_s * 1e9)
         while True:
             self._pump()
             if self.halted is not None:
@@ -448,15 +454,26 @@ class ExecutiveNode(Node):
                 return
             if self.stopping.is_set():
                 raise Halted(f"executive stopped ({self.stop_reason})")
-            if time.monotonic() > deadline:
+            if self.now_ns() > deadline:
                 raise RuntimeError(f"{what} within {timeout_s:.1f} s")
-            time.sleep(POLL_S)
+            self._pass_time()
 
     def _sleep(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end and not self.stopping.is_set():
+        end = self.now_ns() + int(seconds * 1e9)
+        while self.now_ns() < end and not self.stopping.is_set():
             self._pump()
+            self._pass_time()
+
+    def _pass_time(self) -> None:
+        """Let time pass: POLL_S of wall time, or one tick of the sim clock (the executive
+        then answers every exchange, and the clock waits while it waits for a plan)."""
+        if self.sim is None:
             time.sleep(POLL_S)
+            return
+        if self._ticks is None:
+            self._ticks = self.sim.ticks(1)
+        if next(self._ticks, None) is None:  # the clock stopped
+            self.request_stop("the sim clock stopped")
 
     def _pump(self) -> None:
         """Take every message that arrived: measured tips, motion reports, estops, faults."""

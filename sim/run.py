@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from runtime.cli.clock import add_clock_arguments, clock_line, clock_overrides
 from runtime.cli.terminal import single_keys
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "run.toml"
@@ -65,6 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "from an operator): reset and go on with the next execution",
     )  # fmt: skip
     parser.add_argument("--verbose", action="store_true", help="echo every node's output")
+    add_clock_arguments(parser, "real")
 
 
 def model_facts(path: Path) -> tuple[np.ndarray | None, float | None]:
@@ -125,6 +127,8 @@ def overrides(
         sets.append(f"executive.shortest_demo_s={shortest}")
     if getattr(args, "reset_after_fault", False):
         sets.append("executive.reset_after_fault=true")
+    if getattr(args, "clock", None) is not None:
+        sets += clock_overrides(args)
     return [*sets, *args.overrides]
 
 
@@ -223,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
     from sim.execution_report import load_executions
 
     args.out = args.out or Path("out") / "run" / args.task
+    print(clock_line("run", args), flush=True)
     try:
         ics, shortest = model_facts(args.model)
         wanted = initial_conditions(args, ics)

@@ -99,7 +99,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -717,9 +717,12 @@ class RawSample:
 class RawInbox(_Queue[RawSample]):
     """Undecoded samples of one subscription (possibly a wildcard key expression)."""
 
-    def __init__(self, key: str, mode: str, stopping: threading.Event) -> None:
+    def __init__(
+        self, key: str, mode: str, stopping: threading.Event, more: tuple[str, ...] = ()
+    ) -> None:
         super().__init__(mode, stopping)
         self.key = key
+        self.exprs = (key, *more)
 
     def _delivered(self, item: RawSample, now_ns: int) -> RawSample:
         return RawSample(item.key, item.payload, now_ns)
@@ -836,11 +839,12 @@ class Node:
         (``real_time``, ``interactive_high``, ..., ``data``, ``background``).
 
         In simulated time every publisher blocks (nothing may be dropped: the clock waits
-        for every message its manifest names).
+        for every message its manifest names) and batches (``express`` off: a put then
+        costs a fifth of an express one, and the lock-step, not the latency, sets the pace).
         """
         session = self._require_session()
         if self.sim is not None:
-            congestion = "block"
+            congestion, express = "block", False
         if priority not in _PRIORITIES:
             raise ValueError(f"priority: expected one of {list(_PRIORITIES)}, got {priority!r}")
         if congestion not in _CONGESTION:
@@ -895,10 +899,14 @@ class Node:
             self._publish_thread = PublishThread(self.name, self.log)
         return self._publish_thread
 
-    def subscribe_raw(self, key_expr: str, mode: str = "fifo") -> RawInbox:
-        """Subscribe to ``key_expr`` (wildcards allowed) without decoding."""
+    def subscribe_raw(
+        self, key_expr: str, mode: str = "fifo", *, more: Sequence[str] = ()
+    ) -> RawInbox:
+        """Subscribe to ``key_expr`` (wildcards allowed) without decoding; ``more``: further
+        key expressions into the same inbox (one Zenoh subscriber each: their samples are
+        not in one order, unless the sim clock orders them)."""
         session = self._require_session()
-        inbox = RawInbox(key_expr, mode, self.stopping)
+        inbox = RawInbox(key_expr, mode, self.stopping, more=tuple(more))
         if self.sim is not None:
             self.sim.gate(inbox)
 
@@ -912,7 +920,8 @@ class Node:
             seq, tick = peek_tick(payload)
             inbox._offer(key, seq, tick, item)
 
-        self._zsubs.append(session.declare_subscriber(key_expr, on_sample))
+        for expr in inbox.exprs:
+            self._zsubs.append(session.declare_subscriber(expr, on_sample))
         self._inboxes.append(inbox)
         return inbox
 
@@ -1186,6 +1195,8 @@ class Node:
             self._publish_thread.close()
         for loop in self._loops:
             self._log_loop_stats(loop)
+        if self.sim is not None:
+            self.log.info("%s", self.sim.summary())
         try:
             self.teardown()
         except Exception:
@@ -1232,6 +1243,8 @@ class Node:
     def _stats_message(self) -> Stats:
         counters = self.counters()
         gauges = self.gauges()
+        if self.sim is not None:
+            gauges.update(self.sim.gauges())
         if self._rt is not None:
             gauges["rt_priority_requested"], gauges["rt_priority"] = map(float, self._rt)
         snap = self._loop_snapshots.get(id(self._loops[0])) if self._loops else None

@@ -33,6 +33,7 @@ Messages without a ``tick`` (a client outside the lock-step, an emergency stop f
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 import time
 from collections import Counter
@@ -49,6 +50,8 @@ from runtime.control.simclock import HELLO_GUARD_S, ClockSpec
 
 __all__ = ["RESEND_S", "SimClockError", "SimTime", "TickHead", "peek_tick"]
 
+SWITCH_INTERVAL_S = 1e-4
+"""GIL switch interval of a node on the sim clock (Python's default is 5 ms)."""
 RESEND_S = 0.5
 """While waiting for answers, the owner puts its Clock again this often (wall clock, s)."""
 _POLL_S = 0.05
@@ -117,16 +120,21 @@ class SimTime:
         self.tick = 0
         self.exchanges = 0
         self.wait_ns = 0  # wall time spent waiting for others
+        self.wall_start_ns: int | None = None  # wall clock at tick 0
         self._stopping = stopping
         self._log = log
         self._rejects = rejects
         self._thread = threading.get_ident()  # the node's main thread: setup, run, shutdown
+        self._main_clock = time.pthread_getcpuclockid(self._thread)
+        self._cpu0 = (0.0, 0.0)  # CPU time of the process and its main thread at tick 0
         self._active = False
         self._published: list[tuple[str, int]] = []
         self._order: dict[tuple[str, int], int] = {}
         self._gated: list[Any] = []  # inboxes (runtime.bus.node._Queue)
         self._matches: dict[str, list[Any]] = {}
-        self.cond = threading.Condition(threading.Lock())
+        self.cond = threading.Condition(threading.Lock())  # the protocol's messages
+        self._data = threading.Condition(threading.Lock())  # held messages (manifest waits)
+        self._awaiting = False  # the clock's thread waits for a manifest
         self._clocks: list[Clock] = []
         self._acks: dict[str, ClockAck] = {}
         self._t0: int | None = None  # exchange being run
@@ -137,7 +145,7 @@ class SimTime:
         self._clock_pub = session.declare_publisher(
             keys.clock() if self.is_owner else keys.clock_ack(name),
             congestion_control=zenoh.CongestionControl.BLOCK,
-            express=True,
+            express=False,  # batched with the data put before it: cheaper, in order
         )
         self._seq = 0
         listen = keys.clock_ack_all() if self.is_owner else keys.clock()
@@ -174,14 +182,19 @@ class SimTime:
 
     def arrived(self) -> None:
         """A held message arrived (called by an inbox): wake a waiting manifest check."""
-        with self.cond:
-            self.cond.notify_all()
+        if self._awaiting:
+            with self._data:
+                self._data.notify_all()
 
     def _inboxes_of(self, key: str) -> list[Any]:
         found = self._matches.get(key)
         if found is None:
             target = zenoh.KeyExpr(key)
-            found = [i for i in self._gated if zenoh.KeyExpr(i.key).intersects(target)]
+            found = [
+                i
+                for i in self._gated
+                if any(zenoh.KeyExpr(e).intersects(target) for e in getattr(i, "exprs", (i.key,)))
+            ]
             self._matches[key] = found
         return found
 
@@ -195,7 +208,8 @@ class SimTime:
         missing = list(need.items())
         deadline = time.monotonic() + self.spec.guard_s
         t_wait = time.perf_counter_ns()
-        with self.cond:
+        self._awaiting = True
+        with self._data:
             while missing:
                 missing = [
                     (k, n) for k, n in missing if boxes[k[0]]._arrived.get((k[1], k[2]), 0) < n
@@ -209,8 +223,43 @@ class SimTime:
                         f"manifest, did not arrive within guard_s {self.spec.guard_s:g} s "
                         f"({len(missing)} message(s) missing)"
                     )
-                self.cond.wait(_POLL_S)
+                self._data.wait(_POLL_S)
+        self._awaiting = False
         self.wait_ns += time.perf_counter_ns() - t_wait
+
+    def _start_counting(self) -> None:
+        self.wall_start_ns = time.perf_counter_ns()
+        self._cpu0 = (time.process_time(), time.clock_gettime(self._main_clock))
+
+    def gauges(self) -> dict[str, float]:
+        """``sim.time_s`` (simulated time now), ``sim.wall_s`` (wall time since tick 0),
+        ``sim.realtime_factor`` (their ratio), ``sim.wait_s`` (wall time spent waiting for
+        the others), ``sim.exchanges``, ``sim.ticks``, and the CPU time of the process
+        (``sim.cpu_s``) and of its main thread (``sim.main_cpu_s``) since tick 0."""
+        wall = 0.0
+        if self.wall_start_ns is not None:
+            wall = (time.perf_counter_ns() - self.wall_start_ns) / 1e9
+        sim_s = self.now_ns() / 1e9
+        return {
+            "sim.time_s": sim_s,
+            "sim.wall_s": wall,
+            "sim.realtime_factor": sim_s / wall if wall > 0 else 0.0,
+            "sim.wait_s": self.wait_ns / 1e9,
+            "sim.exchanges": float(self.exchanges),
+            "sim.ticks": float(self.tick),
+            "sim.cpu_s": time.process_time() - self._cpu0[0],
+            "sim.main_cpu_s": time.clock_gettime(self._main_clock) - self._cpu0[1],
+        }
+
+    def summary(self) -> str:
+        """One line: ticks, simulated and wall time, the achieved realtime factor."""
+        g = self.gauges()
+        return (
+            f"sim clock: {self.tick} ticks = {g['sim.time_s']:.2f} s simulated in "
+            f"{g['sim.wall_s']:.2f} s wall since tick 0 (realtime factor "
+            f"{g['sim.realtime_factor']:.2f}), {g['sim.wait_s']:.2f} s waiting for the others, "
+            f"{self.exchanges} exchanges"
+        )
 
     def release_all(self) -> None:
         """Deliver every held message now (a node that stops keeps nothing back)."""
@@ -255,6 +304,9 @@ class SimTime:
         ``on_tick(t)`` is called on every tick (yielded or not), after the release.
         Returns when the node stops. Raises :class:`SimClockError` when the guard runs out.
         """
+        # The GIL comes back from the subscription threads within 0.1 ms instead of 5 ms:
+        # every put releases it, and the next tick waits for it (as a real-time loop does).
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         run = self._owner_exchanges if self.is_owner else self._participant_exchanges
         try:
             for clock in run():
@@ -274,6 +326,8 @@ class SimTime:
         self._wait_manifest(clock)
         self._published = []
         self._t0 = clock.tick
+        if self.wall_start_ns is None:
+            self._start_counting()
         for t in range(clock.tick, clock.tick + clock.n_ticks):
             self.tick = t
             self._release(t)
@@ -385,6 +439,7 @@ class SimTime:
         manifest: list[tuple[str, int]] = []
         t0 = 0
         wall0 = time.monotonic()
+        self._start_counting()
         while not self._stopping.is_set():
             clock = Clock(tick=t0, n_ticks=self.n, step_ns=self.step_ns, manifest=manifest)
             with self.cond:

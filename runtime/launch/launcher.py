@@ -829,6 +829,7 @@ def _stats_summary(first: dict[str, Any] | None, last: dict[str, Any] | None) ->
         if k in last
     }
     gauges = last.get("gauges") or {}
+    out.update({k: v for k, v in gauges.items() if k.startswith("sim.")})
     if "rt_priority_requested" in gauges:
         out["rt_priority_requested"] = int(gauges["rt_priority_requested"])
         out["rt_priority"] = int(gauges.get("rt_priority", 0))

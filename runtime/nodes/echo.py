@@ -104,6 +104,7 @@ class TickerNode(Node):
     """A fixed-rate loop publishing one small message per tick."""
 
     kind: ClassVar[str] = "ticker"
+    clock_role: ClassVar[str] = "participant"  # on the sim clock: answers every exchange
     Params: ClassVar[type] = TickerParams
     params: TickerParams
 

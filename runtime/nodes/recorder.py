@@ -12,7 +12,9 @@ handled in the order they arrived (two subscriptions have two callback threads, 
 published just after ``demo_start`` could then be handled before it): the one key expression
 of ``keys`` when it is alone and covers the events (or events are not needed), else
 ``{prefix}/**`` with the samples of keys outside ``keys`` left out in the loop (counted as
-``recorder.ignored``).
+``recorder.ignored``). In simulated time the sim clock delivers the samples in the order of
+its manifest whatever subscriber they came by, so the recorder subscribes to each key
+expression of ``keys`` (and never receives the clock's own traffic).
 
 Files
 -----
@@ -232,6 +234,10 @@ class RecorderNode(Node):
         if len(wanted) == 1 and (self.record_events or not p.split_on_events):
             self._wanted: dict[str, bool] | None = None  # everything received is recorded
             self.inbox: RawInbox = self.subscribe_raw(self.exprs[0], "fifo")
+        elif self.sim is not None and (self.record_events or not p.split_on_events):
+            # the sim clock orders the samples of several subscribers (its manifest)
+            self._wanted = None
+            self.inbox = self.subscribe_raw(self.exprs[0], "fifo", more=self.exprs[1:])
         else:
             self._wanted = {}
             self._wanted_exprs = wanted
