@@ -36,7 +36,7 @@ import dataclasses
 import json
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
@@ -234,7 +234,6 @@ class ExecutiveNode(Node):
         self.halted: str | None = None
         self.halted_by_fault = False
         self.results: list[dict[str, Any]] = []
-        self._ticks: Iterator[Any] | None = None  # the sim clock's ticks (simulated time)
         self._requests = 0
         self.log.info(
             "executive: %d execution(s) of %s, completion %.0f %% of the shortest demonstration",
@@ -274,8 +273,7 @@ class ExecutiveNode(Node):
             self._sleep(p.pause_s)
         self._write_results()
         self.request_stop("executions complete")
-        if self._ticks is not None:
-            self._ticks.close()  # leaves the sim clock
+        self.leave_clock()
     def _reset_after_fault(self) -> None:
         """Rest, then the ``reset`` SessionEvent that releases the interpolator and the slave."""
         self._sleep(0.5)
@@ -465,15 +463,12 @@ class ExecutiveNode(Node):
             self._pass_time()
 
     def _pass_time(self) -> None:
-        """Let time pass: POLL_S of wall time, or one tick of the sim clock (the executive
-        then answers every exchange, and the clock waits while it waits for a plan)."""
+        """Let time pass: POLL_S of wall time, or of simulated time (the executive then
+        answers every exchange, and the clock waits while it waits for a plan)."""
         if self.sim is None:
             time.sleep(POLL_S)
-            return
-        if self._ticks is None:
-            self._ticks = self.sim.ticks(1)
-        if next(self._ticks, None) is None:  # the clock stopped
-            self.request_stop("the sim clock stopped")
+        else:
+            self.sleep(POLL_S)
 
     def _pump(self) -> None:
         """Take every message that arrived: measured tips, motion reports, estops, faults."""

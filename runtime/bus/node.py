@@ -473,8 +473,14 @@ class Pub(Generic[M]):
         return msg
 
     def put_bytes(self, payload: bytes) -> None:
-        """Publish an already encoded payload (replay of recorded bytes), unchecked."""
+        """Publish an already encoded payload (replay of recorded bytes), unchecked.
+
+        In a tick of simulated time the payload's ``tick`` and ``stamp_ns`` are set to the
+        current tick's (its other fields are kept), so that the clock delivers it like any
+        message."""
         with self._lock:
+            if self._sim is not None:
+                payload = self._sim.retick(self.key, payload)
             self._pub.put(payload)
             self.sent += 1
 
@@ -508,14 +514,14 @@ class _Queue(Generic[M]):
         self._arrived: dict[tuple[str, int], int] = {}
         self._arrivals = 0
 
-    def _push(self, item: M) -> None:
+    def _push(self, item: M, rx_ns: int | None = None) -> None:
         with self._cond:
             if self._items.maxlen == 1 and self._items:
                 self.dropped += 1
             self._items.append(item)
             self._latest = item
             self.received += 1
-            self.last_rx_ns = self._now_ns()
+            self.last_rx_ns = self._now_ns() if rx_ns is None else rx_ns
             self._cond.notify()
         for event in self._wakeups:
             event.set()
@@ -550,7 +556,7 @@ class _Queue(Generic[M]):
         last = len(order)
         due.sort(key=lambda h: (h[0], order.get((h[1], h[2]), last), h[3]))
         for h in due:
-            self._push(self._delivered(h[4], now_ns))
+            self._push(self._delivered(h[4], now_ns), now_ns)
 
     def _delivered(self, item: M, now_ns: int) -> M:
         """The item as delivered at ``now_ns`` (a raw sample takes it as reception time)."""
@@ -799,6 +805,7 @@ class Node:
         self._rt: tuple[int, int] | None = None  # (requested, applied or 0) SCHED_FIFO
         self._started_ns = time.monotonic_ns()
         self.sim: SimTime | None = None
+        self._sim_ticks: Iterator[TickInfo] | None = None  # Node.sleep's ticks
 
     # ----------------------------------------------------------------- to override
 
@@ -1028,6 +1035,33 @@ class Node:
         out["rejected"] = total
         return out
 
+    def sleep(self, seconds: float) -> None:
+        """Let ``seconds`` of the node's time pass (for nodes without a loop of their own).
+
+        Real time: a wait that :attr:`stopping` ends early. Simulated time: the sim clock's
+        ticks, one at a time (the node answers every exchange meanwhile, and what it
+        publishes belongs to the tick it is in); at least one tick passes. When the clock
+        stops, the node is asked to stop."""
+        sim = self.sim
+        if sim is None:
+            self.stopping.wait(max(seconds, 0.0))
+            return
+        if self._sim_ticks is None:
+            self._sim_ticks = sim.ticks(1)
+        end = self.now_ns() + max(int(seconds * 1e9), 1)
+        while not self.stopping.is_set():
+            if next(self._sim_ticks, None) is None:
+                self.request_stop("the sim clock stopped")
+                return
+            if self.now_ns() >= end:
+                return
+
+    def leave_clock(self) -> None:
+        """End this node's part in the sim clock (its last answer says it leaves)."""
+        if self._sim_ticks is not None:
+            self._sim_ticks.close()
+            self._sim_ticks = None
+
     def now_ns(self) -> int:
         """The node's time (ns): the sim clock's in simulated time, else ``time.monotonic_ns()``.
 
@@ -1195,6 +1229,7 @@ class Node:
             self._publish_thread.close()
         for loop in self._loops:
             self._log_loop_stats(loop)
+        self.leave_clock()
         if self.sim is not None:
             self.log.info("%s", self.sim.summary())
         try:

@@ -44,7 +44,7 @@ import msgspec
 import zenoh
 
 from runtime.bus.keys import Keys
-from runtime.bus.messages import Clock, ClockAck, MessageError, RejectCounter, encode
+from runtime.bus.messages import Clock, ClockAck, MessageError, RejectCounter, decode, encode
 from runtime.control.loop import TickInfo
 from runtime.control.simclock import HELLO_GUARD_S, ClockSpec
 
@@ -116,7 +116,7 @@ class SimTime:
         self.keys = keys
         self.step_ns = spec.step_ns
         self.n = spec.exchange_ticks
-        self.is_owner = spec.owner == name
+        self.is_owner = bool(spec.owner) and spec.owner == name
         self.tick = 0
         self.exchanges = 0
         self.wait_ns = 0  # wall time spent waiting for others
@@ -170,6 +170,19 @@ class SimTime:
             self._published.append((key, seq))
             return self.tick, self.tick * self.step_ns
         return None, self.now_ns()
+
+    def retick(self, key: str, payload: bytes) -> bytes:
+        """A recorded payload put again during a tick: with this tick and its time as
+        ``stamp_ns`` (and in the answer); its other fields as recorded. Outside a tick, or a
+        payload that does not decode, it goes out unchanged."""
+        if not (self._active and threading.get_ident() == self._thread):
+            return payload
+        try:
+            msg = decode(payload)
+        except MessageError:
+            return payload
+        tick, stamp = self.note(key, msg.seq)
+        return encode(msgspec.structs.replace(msg, tick=tick, stamp_ns=stamp))
 
     # ------------------------------------------------------------------ gated inboxes
 
@@ -322,6 +335,8 @@ class SimTime:
     def _run_exchange(
         self, clock: Clock, divisor: int, on_tick: Callable[[int], None] | None
     ) -> Iterator[TickInfo]:
+        if self.step_ns == 0 or self.n == 0:  # a client: the clock's own step and exchange
+            self.step_ns, self.n = clock.step_ns, clock.n_ticks
         self._order = {entry: i for i, entry in enumerate(clock.manifest)}
         self._wait_manifest(clock)
         self._published = []
@@ -495,7 +510,11 @@ class SimTime:
                     self._clock_pub.put(encode(clock.stamped(self._seq - 1, self.now_ns())))
                     next_put = now + RESEND_S
                 self.cond.wait(_POLL_S)
-            parts = {n: a.published for n, a in self._acks.items() if a.tick == clock.tick}
+            parts = {
+                n: a.published
+                for n, a in self._acks.items()
+                if a.tick == clock.tick and a.n_ticks > 0 and n in self.spec.participants
+            }
         self.wait_ns += time.perf_counter_ns() - t_wait
         parts[self.name] = self._published
         return [entry for name in sorted(parts) for entry in parts[name]]

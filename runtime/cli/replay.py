@@ -55,10 +55,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=1.0, help="speed (0: as fast as taken)")
     parser.add_argument("--loop", action="store_true", help="start again after the end")
     parser.add_argument(
-        "--clock",
+        "--timeline",
         choices=("log", "publish"),
-        default="log",
-        help="recorded time to keep: the recorder's reception (log) or the stamps (publish)",
+        default=None,
+        help="recorded time to keep: the recorder's reception (log, default) or the stamps",
+    )
+    parser.add_argument(
+        "--clock",
+        choices=("real", "sim", "log", "publish"),
+        default="real",
+        help="real: on the wall clock (default); sim: take part in the sim clock of a running "
+        "system, as the client --name its [clock] clients list; log/publish: as --timeline "
+        "(the old spelling)",
     )
     parser.add_argument("--start", type=float, default=None, metavar="T", help="skip to T s")
     parser.add_argument("--end", type=float, default=None, metavar="T", help="stop at T s")
@@ -96,11 +104,19 @@ def run(args: argparse.Namespace) -> int:
     from runtime.nodes.replay import ReplayNode, ReplayParams
     from runtime.recording import RecordingError
 
+    if args.clock == "sim":
+        print(
+            f"lfd replay: sim clock (taking part, as client {args.name!r}, in the lock-step of "
+            "the running system)",
+            flush=True,
+        )
+    else:
+        print("lfd replay: real clock (the recorded timing on the wall clock)", flush=True)
     try:
         params = build_params(ReplayParams, _params(args), "lfd replay")
         prefix = args.prefix or _recorded_prefix(params.sessions)
         zenoh = ZenohSection(listen=args.listen or ["tcp/127.0.0.1:0"], connect=list(args.connect))
-        context = NodeContext(prefix=prefix, zenoh=zenoh)
+        context = NodeContext(prefix=prefix, zenoh=zenoh, clock=_clock_spec(args))
         node = ReplayNode(args.name, params, context)
         node.preloaded = node.load()
     except (RecordingError, ValueError) as exc:
@@ -132,7 +148,7 @@ def _params(args: argparse.Namespace) -> dict[str, Any]:
         "sessions": [str(p) for p in args.sessions],
         "rate": args.rate,
         "loop": args.loop,
-        "clock": args.clock,
+        "clock": _timeline(args),
         "start_s": args.start,
         "end_s": args.end,
         "keys": list(args.keys),
@@ -141,6 +157,23 @@ def _params(args: argparse.Namespace) -> dict[str, Any]:
         "ease_in": not args.no_ease_in,
         "placement": args.placement,
     }
+
+
+def _timeline(args: argparse.Namespace) -> str:
+    """Which recorded time is replayed: ``--timeline``, or the old ``--clock log|publish``."""
+    if args.timeline is not None:
+        return args.timeline
+    return args.clock if args.clock in ("log", "publish") else "log"
+
+
+def _clock_spec(args: argparse.Namespace) -> Any:
+    """The sim clock the replay joins (``--clock sim``): step and exchange from its Clocks."""
+    from runtime.control.simclock import ClockSpec
+
+    if args.clock != "sim":
+        return None
+    return ClockSpec(step_ns=0, exchange_ticks=0, realtime_factor=0.0, guard_s=5.0,
+                     owner="", participants=(args.name,))  # fmt: skip
 
 
 def _recorded_prefix(sessions: list[str]) -> str:

@@ -87,24 +87,24 @@ class ClockSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     Parameters
     ----------
     step_ns : int
-        Simulated time of one tick (ns).
+        Simulated time of one tick (ns); 0: the step of the first Clock (a client).
     exchange_ticks : int
-        Ticks per exchange.
+        Ticks per exchange; 0: those of the first Clock (a client).
     realtime_factor : float
         Pacing of the owner (0 = none).
     guard_s : float
         Wall-clock guard of every wait (s).
     owner : str
-        The clock owner's node name.
+        The clock owner's node name (empty: a client that does not know it).
     participants : tuple of str
         Every node (and client) that answers each exchange, the owner excluded.
     """
 
-    step_ns: Annotated[int, Meta(ge=1)]
-    exchange_ticks: Annotated[int, Meta(ge=1, le=1000)]
+    step_ns: Annotated[int, Meta(ge=0)]
+    exchange_ticks: Annotated[int, Meta(ge=0, le=1000)]
     realtime_factor: Annotated[float, Meta(ge=0.0)]
     guard_s: Annotated[float, Meta(gt=0.0)]
-    owner: NodeName
+    owner: str
     participants: tuple[NodeName, ...] = ()
 
 

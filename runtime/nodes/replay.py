@@ -185,6 +185,7 @@ class ReplayNode(Node):
     """Publish recorded sessions again with their timing (see the module docstring)."""
 
     kind: ClassVar[str] = "replay"
+    clock_role: ClassVar[str] = "participant"
     Params: ClassVar[type] = ReplayParams
     params: ReplayParams
     preloaded: Timeline | None = None
@@ -281,7 +282,7 @@ class ReplayNode(Node):
         player = self.player
         self._wait_subscribers(self.params.wait_subscribers_s)
         while not self.stopping.is_set():
-            now = time.monotonic_ns()
+            now = self.now_ns()
             for cmd in self._commands():
                 self._apply(cmd, now)
             if self.stopping.is_set():
@@ -289,16 +290,16 @@ class ReplayNode(Node):
             gate = player.gate
             if gate is not None:
                 self._ease_in(gate)
-                player.open_gate(time.monotonic_ns())
+                player.open_gate(self.now_ns())
                 continue
             for msg in player.due(now):
                 self.raw_pubs[msg.out_key].put_bytes(msg.payload)
             if player.done:
                 self.log.info("replay done: %d message(s) sent", player.sent)
-                self.stopping.wait(LINGER_S)
+                self.sleep(LINGER_S)
                 self.request_stop("replay done")
                 break
-            self._sleep(player.wait_s(time.monotonic_ns()))
+            self._sleep(player.wait_s(self.now_ns()))
 
     def _wait_subscribers(self, timeout_s: float) -> None:
         """Wait until some replayed key has a subscriber (Zenoh's matching status), so that
@@ -313,6 +314,9 @@ class ReplayNode(Node):
             self.log.warning("no subscriber of the replayed keys after %.1f s", timeout_s)
 
     def _sleep(self, wait_s: float | None) -> None:
+        if self.sim is not None:  # simulated time: to the next message, tick by tick
+            self.sleep(0.01 if wait_s is None else wait_s)
+            return
         if wait_s is None:  # paused or at a gate: poll for commands
             self.stopping.wait(0.01)
             return
@@ -347,14 +351,14 @@ class ReplayNode(Node):
             ", ".join(goal), segment.path.name, path.duration, path.route,
         )  # fmt: skip
         period = 1.0 / p.ease_rate_hz
-        t0 = time.monotonic()
+        t0 = self.now_ns()
         while not self.stopping.is_set():
-            t = time.monotonic() - t0
+            t = (self.now_ns() - t0) / 1e9
             tips = path.sample(min(t, path.duration))
             self._put_ease(targets, tips)
             if t >= path.duration:
                 break
-            self.stopping.wait(period - (time.monotonic() - t0 - t) % period)
+            self.sleep(period - ((self.now_ns() - t0) / 1e9 - t) % period)
         self._settle(targets, goal, period)
         self.ease_ins += 1
 
@@ -362,8 +366,7 @@ class ReplayNode(Node):
         self, targets: list[DriveTarget], goal: dict[str, np.ndarray], period: float
     ) -> None:
         p = self.params
-        t0 = time.monotonic()
-        t0_ns = time.monotonic_ns()
+        t0_ns = self.now_ns()
         while not self.stopping.is_set():
             self._put_ease(targets, goal)
             errors = {}
@@ -375,14 +378,14 @@ class ReplayNode(Node):
             worst = max(errors.values())
             if worst <= p.settle_tolerance:
                 return
-            if time.monotonic() - t0 > p.settle_timeout_s:
+            if (self.now_ns() - t0_ns) / 1e9 > p.settle_timeout_s:
                 self.log.warning(
                     "the measured tips are not within %.2g m of the first pose after %.1f s "
                     "(largest error %.3g m): replaying anyway",
                     p.settle_tolerance, p.settle_timeout_s, worst,
                 )  # fmt: skip
                 return
-            self.stopping.wait(period)
+            self.sleep(period)
 
     def _put_ease(self, targets: list[DriveTarget], tips: dict[str, np.ndarray]) -> None:
         for target in targets:
@@ -391,12 +394,12 @@ class ReplayNode(Node):
 
     def _wait_measured(self, arms: set[str], timeout_s: float) -> dict[str, np.ndarray]:
         """The measured tips of every arm known after waiting for ``arms`` (at most timeout)."""
-        deadline = time.monotonic() + timeout_s
+        deadline = self.now_ns() + int(timeout_s * 1e9)
         while not self.stopping.is_set():
             known = {a: m.latest for a, m in self.measured.items() if m.latest is not None}
-            if arms <= set(known) or time.monotonic() >= deadline:
+            if arms <= set(known) or self.now_ns() >= deadline:
                 return {a: np.asarray(m.position, dtype=float) for a, m in known.items()}
-            self.stopping.wait(0.01)
+            self.sleep(0.01)
         return {}
 
     # ------------------------------------------------------------------ stats
@@ -414,7 +417,7 @@ class ReplayNode(Node):
         """Playback time, length and pause state."""
         if not hasattr(self, "player"):
             return {}
-        prog = self.player.progress(time.monotonic_ns())
+        prog = self.player.progress(self.now_ns())
         return {
             "replay.position_s": prog.position_s,
             "replay.duration_s": prog.duration_s,

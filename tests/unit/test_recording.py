@@ -409,7 +409,8 @@ def test_every_message_kind_has_a_json_schema_covering_its_wire_map() -> None:
     pose = MasterPose(arm="right", position=(0.0, 0.0, 0.0))
     wire = msgpack.unpackb(encode(pose))
     schema = json.loads(message_schema("master_pose"))
-    assert set(wire) == set(schema["properties"])
+    assert set(wire) | {"tick"} == set(schema["properties"])  # tick: simulated time only
+    assert set(msgpack.unpackb(encode(pose.stamped(0, 0, 7)))) == set(schema["properties"])
     assert set(schema["required"]) == {"v", "kind", "seq", "stamp_ns", "arm", "position"}
     assert schema["properties"]["position"] == {"type": "array", "items": {"type": "number"}}
     for kind in message_types():
