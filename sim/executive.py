@@ -274,6 +274,7 @@ class ExecutiveNode(Node):
         self._write_results()
         self.request_stop("executions complete")
         self.leave_clock()
+
     def _reset_after_fault(self) -> None:
         """Rest, then the ``reset`` SessionEvent that releases the interpolator and the slave."""
         self._sleep(0.5)
