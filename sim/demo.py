@@ -60,10 +60,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class Clock:
-    """Elapsed time since the start, for the progress lines."""
+    """Elapsed time since the start, for the progress lines; the simulated time per stage."""
 
     def __init__(self) -> None:
         self.t0 = time.monotonic()
+        self.stages: dict[str, dict[str, float]] = {}
+
+    def add_sim(self, stage: str, launch_dir: Path) -> None:
+        """Add a launch's simulated and wall time (its clock owner's ``sim.*`` gauges)."""
+        try:
+            nodes = json.loads((launch_dir / "summary.json").read_text())["nodes"]
+        except (OSError, ValueError, KeyError):
+            return
+        owner = max((n.get("stats") or {} for n in nodes), key=lambda s: s.get("sim.ticks", 0))
+        if "sim.time_s" not in owner:
+            return
+        row = self.stages.setdefault(stage, {"simulated_s": 0.0, "wall_s": 0.0})
+        row["simulated_s"] += float(owner["sim.time_s"])
+        row["wall_s"] += float(owner["sim.wall_s"])
+        row["realtime_factor"] = row["simulated_s"] / row["wall_s"] if row["wall_s"] else 0.0
+
+    def say_factor(self, stage: str) -> None:
+        """The stage's achieved realtime factor, in simulated time."""
+        row = self.stages.get(stage)
+        if row:
+            self.say(
+                stage,
+                f"realtime factor {row['realtime_factor']:.2f} ({row['simulated_s']:.1f} s "
+                f"simulated in {row['wall_s']:.1f} s)",
+            )
 
     def say(self, stage: str, text: str) -> None:
         """Print one progress line: ``[mm:ss] stage: text``."""
@@ -113,11 +138,14 @@ def record(task: str, args: argparse.Namespace, clock: Clock) -> int:
 
     def launch_once(only: list[int] | None) -> int:
         config = load_config(args.record_config, [*rec.overrides(opts, only), *sets])
-        return launch(config, _Lines(clock, stage, args.verbose), quiet=True)
+        code = launch(config, _Lines(clock, stage, args.verbose), quiet=True)
+        clock.add_sim(stage, config.system.output)
+        return code
 
     clock.say(stage, f"{args.demos} demonstrations through the master emulator")
     # As lfd record: a demonstration recorded incomplete is recorded again (2 more rounds).
     code, todo = rec.record_until_complete(opts, launch_once, lambda text: clock.say(stage, text))
+    clock.say_factor(stage)
     return code if code != 0 or not todo else 1
 
 
@@ -154,8 +182,11 @@ def execute(task: str, model: Path, args: argparse.Namespace, clock: Clock) -> l
     config = load_config(args.run_config, runner.overrides(opts, wanted, shortest))
     results = config.system.output / "executions.json"
     results.unlink(missing_ok=True)
-    clock.say(f"execute {task}", f"{len(wanted)} autonomous executions")
-    runner.launch(config, _Lines(clock, f"execute {task}", args.verbose), quiet=True)
+    stage = f"execute {task}"
+    clock.say(stage, f"{len(wanted)} autonomous executions")
+    runner.launch(config, _Lines(clock, stage, args.verbose), quiet=True)
+    clock.add_sim(stage, config.system.output)
+    clock.say_factor(stage)
     executions = load_executions(results)
     return executions if executions else [{"task": task, "index": 0, "outcome": "failed"}]
 
@@ -201,7 +232,12 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(table))
     per_task = summary(table)
     print(format_summary(per_task))
-    data = {"executions": table, "summary": per_task, "elapsed_s": time.monotonic() - clock.t0}
+    data = {
+        "executions": table,
+        "summary": per_task,
+        "elapsed_s": time.monotonic() - clock.t0,
+        "clock": {"mode": args.clock, "stages": clock.stages},
+    }
     (args.out / "demo.json").write_text(json.dumps(data, indent=1))
     figure(executions, args.out / "demo.png")
     clock.say("demo", f"done: {args.out}/demo.json, demo.png, eval/")

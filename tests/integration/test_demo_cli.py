@@ -2,8 +2,9 @@
 variant: record two demonstrations of TOUCH AND RETURN through the master emulator, learn the
 model from the recordings (``lfd learn``'s own options and defaults), execute once from a new
 initial condition, print the table, write demo.json and demo.png. A demonstration recorded
-incomplete (a loaded CI VM lost 0.1 s of slave states once) is recorded again, as by ``lfd
-record``, so the model still learns from 2. About a minute; the whole
+incomplete is recorded again, as by ``lfd record``, so the model still learns from 2. It runs
+in simulated time (``lfd demo``'s default), so a second run must give the same table to the
+last digit. About a minute; the whole
 default pipeline (``make demo``) is the closing note's figure, not a test."""
 
 from __future__ import annotations
@@ -19,14 +20,26 @@ from runtime.planning import Planner
 pytestmark = pytest.mark.timeout(400)
 
 
-def test_the_shortest_demo_runs_every_stage(tmp_path: Path) -> None:
-    out = tmp_path / "demo"
+def _demo(out: Path) -> str:
     proc = run_lfd(
         "demo", "--tasks", "touch_and_return", "--demos", "2", "--executions", "1",
         "--no-eval", "--out", str(out), timeout=360,
     )  # fmt: skip
     text = proc.stdout + proc.stderr
     assert proc.returncode == 0, text[-4000:]
+    assert proc.stdout.startswith("lfd demo: sim clock"), proc.stdout[:200]
+    return text
+
+
+def _results(out: Path) -> list[dict]:
+    """demo.json's executions without what holds wall time."""
+    rows = json.loads((out / "demo.json").read_text())["executions"]
+    return [{k: v for k, v in row.items() if k != "elapsed_s"} for row in rows]
+
+
+def test_the_shortest_demo_runs_every_stage_and_again_the_same(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    text = _demo(out)
     for stage in ("record touch_and_return", "learn touch_and_return", "execute touch_and_return"):
         assert stage in text, (stage, text[-4000:])
     assert "learned dtw_lwr from 2 demonstration(s) of touch_and_return" in text
@@ -38,3 +51,6 @@ def test_the_shortest_demo_runs_every_stage(tmp_path: Path) -> None:
     model = Planner.load(out / "models" / "touch_and_return.npz")
     assert len(model.initial_conditions_) == 2
     assert sorted(p.name for p in (out / "sessions" / "touch_and_return").glob("demo_00?.mcap"))
+    # simulated time: a second run gives the same outcomes and metrics, to the last digit
+    _demo(tmp_path / "again")
+    assert _results(tmp_path / "again") == _results(out)
