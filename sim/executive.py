@@ -8,7 +8,8 @@ For each initial condition of ``initial_conditions``, one execution (the paper's
    collision-free minimum-jerk route (:func:`sim.execution.placement_trajectory`), sent as a
    TrajectoryMsg on ``{prefix}/interpolator/move_cp``; the executive waits for the
    interpolator's end of motion (its OperatingState ``is_busy`` back to false) and for the
-   slave's measured tips within ``placement_tolerance`` of the start;
+   slave's measured tips within ``placement_tolerance`` of the start, then ``settle_s``
+   more, so that the start is measured at rest;
 2. **plan**: a PlanRequest on ``{prefix}/planner/plan`` with the *measured* initial condition
    (measured left tip minus measured right tip, eq. 12);
 3. **execute**: the plan retimed by :func:`sim.execution.time_scale` so that it lasts at most
@@ -143,9 +144,9 @@ class ExecutiveParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     motion_timeout_s: Annotated[
         float, Meta(ge=0.1, description="wait beyond a motion's duration (s)")
     ] = 5.0
-    settle_s: Annotated[float, Meta(ge=0.0, description="measured after the end of motion (s)")] = (
-        0.2
-    )
+    settle_s: Annotated[
+        float, Meta(ge=0.0, description="measured after the end of a motion or a placement (s)")
+    ] = 0.2
     start_delay_s: Annotated[
         float, Meta(ge=0.0, description="wait before the first execution (s)")
     ] = 0.5
@@ -325,6 +326,11 @@ class ExecutiveNode(Node):
             return bool(error <= p.placement_tolerance)
 
         self._wait(arrived, p.placement_timeout_s, "the tips did not reach the start")
+        # The start is measured at rest: the measured state lags the commanded motion (by the
+        # exchange of the sim clock, or a stall), so "within tolerance" can come while the
+        # arms still close the last millimetre.
+        self._sleep(p.settle_s)
+        self._wait(arrived, p.placement_timeout_s, "the tips did not stay at the start")
 
     def _plan(self, ic: np.ndarray) -> PlanReply:
         p = self.params

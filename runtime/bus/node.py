@@ -468,7 +468,9 @@ class Pub(Generic[M]):
                     stamp_ns = stamp_ns if sim_ns is None else sim_ns
                 msg = msg.stamped(self._seq, stamp_ns, tick)
                 self._seq += 1
-            self._pub.put(encode(msg))
+            payload = encode(msg)
+            if self._sim is None or not self._sim.defer(self._pub, payload):
+                self._pub.put(payload)
             self.sent += 1
         return msg
 
@@ -481,7 +483,8 @@ class Pub(Generic[M]):
         with self._lock:
             if self._sim is not None:
                 payload = self._sim.retick(self.key, payload)
-            self._pub.put(payload)
+            if self._sim is None or not self._sim.defer(self._pub, payload):
+                self._pub.put(payload)
             self.sent += 1
 
     def matched(self) -> bool:
@@ -511,6 +514,7 @@ class _Queue(Generic[M]):
         self._now_ns: Callable[[], int] = time.monotonic_ns
         self._sim: SimTime | None = None  # simulated time: tick-stamped items are held
         self._held: list[tuple[int, str, int, int, M]] = []  # tick, key, seq, arrival, item
+        self._held_sorted = True  # _held is in tick order
         self._arrived: dict[tuple[str, int], int] = {}
         self._arrivals = 0
 
@@ -534,27 +538,37 @@ class _Queue(Generic[M]):
             return
         with self._cond:
             self._arrivals += 1
+            if self._held and tick < self._held[-1][0]:
+                self._held_sorted = False
             self._held.append((tick, key, seq, self._arrivals, item))
             self._arrived[(key, seq)] = self._arrived.get((key, seq), 0) + 1
         sim.arrived()
 
     def _release(self, upto_tick: int, now_ns: int, order: Mapping[tuple[str, int], int]) -> None:
         """Push the held items published up to ``upto_tick``, in ``order`` (the manifest)."""
-        if not self._held:
+        held = self._held
+        if not held or (self._held_sorted and held[0][0] > upto_tick):
             return
         with self._cond:
-            due = [h for h in self._held if h[0] <= upto_tick]
-            if not due:
+            if not self._held_sorted:  # by tick, arrival order kept within a tick
+                held.sort(key=lambda h: h[0])
+                self._held_sorted = True
+            n = 0
+            while n < len(held) and held[n][0] <= upto_tick:
+                n += 1
+            if not n:
                 return
-            self._held = [h for h in self._held if h[0] > upto_tick]
+            due = held[:n]
+            del held[:n]
             for h in due:
                 left = self._arrived[(h[1], h[2])] - 1
                 if left:
                     self._arrived[(h[1], h[2])] = left
                 else:
                     del self._arrived[(h[1], h[2])]
-        last = len(order)
-        due.sort(key=lambda h: (h[0], order.get((h[1], h[2]), last), h[3]))
+        if len(due) > 1:
+            last = len(order)
+            due.sort(key=lambda h: (h[0], order.get((h[1], h[2]), last), h[3]))
         for h in due:
             self._push(self._delivered(h[4], now_ns), now_ns)
 

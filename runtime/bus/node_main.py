@@ -13,7 +13,7 @@ The launcher writes one spec file per node::
       "system_name": "teleop",               # optional
       "config_path": "configs/teleop.toml",  # optional
       "heartbeat_hz": 1.0,                   # optional
-      "clock": {"step_ns": 1000000, "exchange_ticks": 5, "realtime_factor": 0.0,
+      "clock": {"step_ns": 1000000, "exchange_ticks": 50, "realtime_factor": 0.0,
                 "guard_s": 5.0, "owner": "slave", "participants": ["master", ...]}
                                              # optional: the sim clock (runtime.control.simclock)
     }

@@ -142,6 +142,7 @@ class SimTime:
         self._last_ack: ClockAck | None = None
         self._left: set[str] = set()
         self._owner_stopped = False
+        self._outbox: list[tuple[Any, bytes]] = []  # puts of this exchange, sent at its end
         self._clock_pub = session.declare_publisher(
             keys.clock() if self.is_owner else keys.clock_ack(name),
             congestion_control=zenoh.CongestionControl.BLOCK,
@@ -170,6 +171,22 @@ class SimTime:
             self._published.append((key, seq))
             return self.tick, self.tick * self.step_ns
         return None, self.now_ns()
+
+    def defer(self, publisher: Any, payload: bytes) -> bool:
+        """Hold a put made during a tick until the end of the exchange (True), so that the
+        exchange's messages leave together: Zenoh then batches them, and each receiver
+        wakes once per exchange instead of once per message. Nobody may see them sooner
+        anyway (they are delivered one exchange later). False outside a tick."""
+        if self._active and threading.get_ident() == self._thread:
+            self._outbox.append((publisher, payload))
+            return True
+        return False
+
+    def flush(self) -> None:
+        """Send the exchange's held puts, in the order they were made."""
+        outbox, self._outbox = self._outbox, []
+        for publisher, payload in outbox:
+            publisher.put(payload)
 
     def retick(self, key: str, payload: bytes) -> bytes:
         """A recorded payload put again during a tick: with this tick and its time as
@@ -354,7 +371,9 @@ class SimTime:
                 yield TickInfo(t // divisor, now, now, 0, divisor * self.step_ns, False, 0)
             self._active = False
             if self._stopping.is_set():
+                self.flush()
                 return
+        self.flush()
         self.tick = clock.tick + clock.n_ticks
         self.exchanges += 1
 
@@ -429,6 +448,7 @@ class SimTime:
 
     def _farewell(self) -> None:
         """The owner's last Clock (``stopped``), or a participant's leaving answer."""
+        self.flush()
         if self.is_owner:
             last: Clock | ClockAck = Clock(
                 tick=self.tick, n_ticks=0, step_ns=self.step_ns, stopped=True

@@ -7,7 +7,7 @@ A launch file chooses its clock in one table for the whole launch (``[clock]``):
     realtime_factor = 0.0     # sim only: 0 = as fast as possible, 1 = paced to the wall
                               # clock, r = r times real time (Drake's meaning: only slows down)
     step_s = 0.001            # sim only: simulated time of one tick (s)
-    exchange_ticks = 5        # sim only: ticks run between two answers (one master period)
+    exchange_ticks = 50       # sim only: ticks run between two answers (see the figures below)
     guard_s = 5.0             # sim only: wall-clock wait for an answer before the launch fails
     owner = ""                # sim only: the node that owns the clock (default: the slave)
     clients = []              # sim only: foreign clients that take part (docs/protocol.md)
@@ -15,6 +15,12 @@ A launch file chooses its clock in one table for the whole launch (``[clock]``):
 In sim mode one node owns the clock (the slave, as in PX4's lockstep and CARLA's synchronous
 mode); every other node that takes part answers each exchange. The protocol is in
 :mod:`runtime.bus.simtime` and docs/protocol.md ("Simulated time").
+
+The exchange size is a trade: every exchange costs a round trip through every participant,
+and the messages of one exchange leave together (Zenoh batches them), so larger exchanges
+cost less per tick; but a message reaches the others one exchange later. Measured with
+``tools/bench_simclock.py`` on the record system (2 cores, 2026-12-23): realtime factor
+1.3-1.4 with 5 ticks, 2.0-2.2 with 20, 2.25-2.4 with 50, 2.2 with 100; 50 is the default.
 
 Symbols: tick ``k`` is at simulated time ``k * step_ns``; an exchange is the ticks
 ``t0 .. t0 + n - 1`` with ``n = exchange_ticks``; a message published in tick ``k`` is seen by
@@ -70,7 +76,7 @@ class ClockSection(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     mode: Literal[CLOCK_MODES] = "real"
     realtime_factor: Annotated[float, Meta(ge=0.0, le=1000.0)] = 0.0
     step_s: Annotated[float, Meta(gt=0.0, le=0.1)] = 0.001
-    exchange_ticks: Annotated[int, Meta(ge=1, le=1000)] = 5
+    exchange_ticks: Annotated[int, Meta(ge=1, le=1000)] = 50
     guard_s: Annotated[float, Meta(gt=0.0, le=3600.0)] = 5.0
     owner: str = ""
     clients: tuple[NodeName, ...] = ()

@@ -28,7 +28,7 @@ def test_real_is_the_default_and_sim_is_one_set_away(tmp_path: Path) -> None:
     spec = sim.clock_spec()
     assert spec is not None
     assert (spec.owner, spec.participants) == ("slave", ("interpolator", "master", "recorder"))
-    assert (spec.step_ns, spec.exchange_ticks, spec.realtime_factor) == (1_000_000, 5, 2.0)
+    assert (spec.step_ns, spec.exchange_ticks, spec.realtime_factor) == (1_000_000, 50, 2.0)
     assert sim.to_dict()["clock"]["mode"] == "sim"
 
 
