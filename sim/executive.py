@@ -246,6 +246,12 @@ class ExecutiveNode(Node):
     def run(self) -> None:
         """Every execution in turn; then write the results and stop the node."""
         p = self.params
+        if self.sim is not None:  # before the first tick: how long it takes is no sim time
+            deadline = time.monotonic() + p.plan_timeout_s
+            while not (self.planner.matched() or self.stopping.is_set()):
+                if time.monotonic() > deadline:
+                    break  # said by the wait below
+                time.sleep(POLL_S)
         self._sleep(p.start_delay_s)
         with contextlib.suppress(Halted):  # stopped before the first: every one is not run
             self._wait(lambda: len(self.latest) == 2, 5.0, "no measured state from the slave")

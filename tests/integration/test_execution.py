@@ -4,7 +4,8 @@ mode), planner node, executive, recorder; ``lfd run`` as a user runs it.
 - an emergency stop in the middle of an execution brings both measured tips to rest (speed
   below 1 mm/s) within 100 ms and the execution is recorded as aborted;
 - one execution per task succeeds end to end;
-- ``lfd run`` prints its table, writes run.json, run.png and the recording;
+- ``lfd run`` (in simulated time) prints its table, writes run.json, run.png and the
+  recording;
 - slow: 10 random initial conditions per task, at least 9 of 10 succeed within 80 % of the
   shortest demonstration.
 """
@@ -161,9 +162,10 @@ def test_lfd_run_prints_the_table_and_writes_the_report(
     ic = ",".join(f"{v:.4f}" for v in IC_NOMINAL + 0.005)
     proc = run_lfd(
         "run", "--task", "touch_and_return", "--model", str(models["touch_and_return"]),
-        f"--initial={ic}", "--out", str(out), timeout=120,
+        f"--initial={ic}", "--out", str(out), "--clock", "sim", timeout=120,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert proc.stdout.startswith("lfd run: sim clock")
     assert "touch_and_return: 1/1 succeeded" in proc.stdout
     report = json.loads((out / "run.json").read_text())
     assert report["executions"][0]["success"] is True
@@ -178,7 +180,7 @@ def test_ten_random_executions_per_task(task: str, models: dict[str, Path], tmp_
     out = tmp_path / task
     proc = run_lfd(
         "run", "--task", task, "--model", str(models[task]), "--random", "10", "--seed", "7",
-        "--out", str(out), "--reset-after-fault", timeout=600,
+        "--out", str(out), "--reset-after-fault", "--clock", "sim", timeout=600,
     )  # fmt: skip
     print(proc.stdout[-4000:])
     table = json.loads((out / "run.json").read_text())["executions"]

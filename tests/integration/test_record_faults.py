@@ -54,11 +54,12 @@ def _run_acting_on(cmd: list[str], act: Callable[[str], None]) -> tuple[int, str
     return code, "".join(lines)
 
 
-def test_a_stopped_recorder_gives_an_incomplete_file_recorded_again(tmp_path: Path) -> None:
-    out = tmp_path / "rec"
+def _record_stopping_the_recorder(out: Path, clock: str) -> tuple[int, str, bool]:
+    """``lfd record`` of one demonstration whose recorder is stopped (SIGSTOP) for 2.5 s."""
     cmd = [
         sys.executable, "-m", "runtime.cli.main", "record", "--task", "touch_and_return",
         "--demos", "1", "--speed", "2", "--out", str(out), "--set", "master.pause_s=0.2",
+        "--clock", clock,
     ]  # fmt: skip
     stopped = threading.Event()
 
@@ -72,8 +73,14 @@ def test_a_stopped_recorder_gives_an_incomplete_file_recorded_again(tmp_path: Pa
             os.kill(pid, signal.SIGCONT)
 
     code, text = _run_acting_on(cmd, act)
+    return code, text, stopped.is_set()
+
+
+def test_a_stopped_recorder_gives_an_incomplete_file_recorded_again(tmp_path: Path) -> None:
+    out = tmp_path / "rec"
+    code, text, stopped = _record_stopping_the_recorder(out, "real")
     assert code == 0, text[-4000:]
-    assert stopped.is_set(), text[-4000:]
+    assert stopped, text[-4000:]
     assert "1/1 demonstration(s) of touch_and_return recorded" in text, text[-4000:]
     sessions = [read_session(p) for p in sorted(out.glob("*.mcap"))]
     stalls = [x["duration_s"] for s in sessions for x in s.end_metadata.get("stalls", [])]
@@ -89,6 +96,22 @@ def test_a_stopped_recorder_gives_an_incomplete_file_recorded_again(tmp_path: Pa
     learn = run_lfd("learn", str(out), "--planner", "mean", "--out", str(model), timeout=60)
     assert learn.returncode == 0, learn.stderr
     assert f"from {len(completed)} demonstration(s)" in learn.stdout
+
+
+def test_in_simulated_time_a_stopped_recorder_loses_nothing(tmp_path: Path) -> None:
+    """The clock waits for the stopped recorder (2.5 s, within the 5 s guard): the one file
+    is complete, with every measured state of the slave, and nothing is recorded again."""
+    out = tmp_path / "rec"
+    code, text, stopped = _record_stopping_the_recorder(out, "sim")
+    assert code == 0 and stopped, text[-4000:]
+    assert "not recorded completely" not in text, text[-4000:]
+    (path,) = sorted(out.glob("*.mcap"))
+    session = read_session(path)
+    assert session.outcome == "completed" and not session.end_metadata.get("gaps")
+    for arm in ("right", "left"):
+        seqs = [m.message.seq for m in session.decoded(f"lfd/slave/{arm}/measured_cp")]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), arm  # not one missing
+    _check_complete(session, max_gap_s=0.005)
 
 
 def _check_complete(session: Any, max_gap_s: float = 0.1) -> None:
@@ -142,7 +165,12 @@ def test_the_interpolator_stopped_or_killed_puts_the_slave_at_rest_and_fails_the
                          "SIGKILL", text)  # fmt: skip
         assert hang, text[-4000:]
     rest = re.search(r"\[slave\] (\S+ \S+) slave WARNING watchdog: no setpoint on \w+ for", text)
-    assert rest, text[-4000:]
-    assert rest.start() < hang.start()  # at rest before the launcher acted
+    if sig == signal.SIGSTOP:
+        assert rest, text[-4000:]
+        assert rest.start() < hang.start()  # at rest before the launcher acted
+    else:  # a dead process is seen at once: the launcher may stop the slave before its
+        # watchdog trips (the master stops in less than watchdog_s); either ends the motion
+        rest = rest or re.search(r"\[slave\] (\S+ \S+) slave INFO exit 0 \(SIGINT\)", text)
+        assert rest, text[-4000:]
     at = datetime.datetime.strptime(rest.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp()
     assert at - signalled[0] < 0.2 + 0.5, at - signalled[0]  # watchdog_s + a loaded machine
