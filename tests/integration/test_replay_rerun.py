@@ -99,7 +99,10 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
         out = tmp_path_factory.mktemp("sessions")
         proc = run_lfd(
             "record", "--task", TASK, "--demos", "1", "--speed", str(SPEED),
-            "--out", str(out), "--set", f"slave.watchdog_s={WATCHDOG_S}", timeout=150,
+            "--out", str(out), "--set", f"slave.watchdog_s={WATCHDOG_S}",
+            # the re-run below is on the wall clock: so is the recording it reproduces (in
+            # simulated time the chain master -> slave lags by two exchanges, 100 ms)
+            "--clock", "real", timeout=150,
         )  # fmt: skip
         assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
         path = out / "demo_000.mcap"
