@@ -27,6 +27,7 @@ the table); 1 when recording a task or the offline evaluation failed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -200,9 +201,18 @@ def start_eval(args: argparse.Namespace) -> subprocess.Popen | None:
     log = (out / "eval.log").open("w")
     cmd = [sys.executable, "-m", "runtime.cli.main", "eval", "--tasks", *args.tasks]
     cmd += ["--out", str(out)]
-    return subprocess.Popen(
-        cmd, stdout=log, stderr=subprocess.STDOUT, preexec_fn=lambda: os.nice(19)
-    )
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_idle_priority)
+
+
+def _idle_priority() -> None:
+    """The evaluation's priority: nice 19 and, where Linux has it, SCHED_IDLE, so that it
+    runs only on a core the pipeline leaves idle. In simulated time the pipeline's processes
+    take every core they are given (they wait on each other, not on the wall clock): beside
+    them, a nice-19 evaluation still took 70 s of the demo's 3 min 43 s."""
+    os.nice(19)
+    if hasattr(os, "SCHED_IDLE"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
 def run(args: argparse.Namespace) -> int:
