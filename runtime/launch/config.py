@@ -551,24 +551,23 @@ def _system_section(raw: Any, path: Path, check: _Checker) -> SystemSection | No
     return msgspec.structs.replace(section, name=name, output=output)
 
 
-def _launch_section(raw: Any, check: _Checker) -> LaunchSection | None:
-    table = check.table(raw, "launch")
+def _plain_section(raw: Any, cls: type[T], name: str, check: _Checker) -> T | None:
+    """A section that is one Struct of its own keys (``[launch]``, ``[clock]``)."""
+    table = check.table(raw, name)
     if table is None:
         return None
-    fields = tables.field_names(LaunchSection)
-    check.unknown_keys(table, fields, "launch")
+    fields = tables.field_names(cls)
+    check.unknown_keys(table, fields, name)
     known = {k: v for k, v in table.items() if k in fields}
-    return check.convert(known, LaunchSection, "launch", SECTION_WORDING)
+    return check.convert(known, cls, name, SECTION_WORDING)
+
+
+def _launch_section(raw: Any, check: _Checker) -> LaunchSection | None:
+    return _plain_section(raw, LaunchSection, "launch", check)
 
 
 def _clock_section(raw: Any, check: _Checker) -> ClockSection | None:
-    table = check.table(raw, "clock")
-    if table is None:
-        return None
-    fields = tables.field_names(ClockSection)
-    check.unknown_keys(table, fields, "clock")
-    known = {k: v for k, v in table.items() if k in fields}
-    return check.convert(known, ClockSection, "clock", SECTION_WORDING)
+    return _plain_section(raw, ClockSection, "clock", check)
 
 
 def _clock_owner(clock: ClockSection, nodes: Sequence[NodeConfig]) -> str | None:
