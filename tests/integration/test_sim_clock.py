@@ -9,6 +9,7 @@ participant that stops answering must end the launch with exit 1, naming it and 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -23,6 +24,7 @@ from runtime.recording import read_session
 from runtime.recording.compare import WALL_TIME_KINDS, payload_differences
 from runtime.recording.format import peek_header
 
+REPO = Path(__file__).resolve().parents[2]
 ALONE = """[system]
 name = "guard"
 prefix = "test/guard"
@@ -66,6 +68,24 @@ def test_two_sim_recordings_are_byte_identical(tmp_path: Path) -> None:
     assert all(m.log_time_ns >= m.publish_time_ns for m in states)  # seen after it was sent
     # the stamps are simulated time: tick * 1 ms
     assert all(decode(m.payload).stamp_ns == decode(m.payload).tick * 1_000_000 for m in states)
+    _replay_in_sim_time(tmp_path / "a", tmp_path / "replayed")
+
+
+def _replay_in_sim_time(sessions: Path, out: Path) -> None:
+    """configs/replay.toml in simulated time: the recorded master poses drive the chain
+    again (a participant of the clock), and the re-run is recorded complete, with ticks."""
+    proc = run_lfd(
+        "launch", str(REPO / "configs" / "replay.toml"), "--set", "clock.mode=sim",
+        "--set", f"replay.sessions={json.dumps([str(sessions)])}",
+        "--set", f"system.output={json.dumps(str(out))}", timeout=180,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "replay INFO sim clock:" in proc.stdout, proc.stdout[-3000:]
+    (path,) = sorted((out / "sessions").glob("demo_*.mcap"))
+    replayed = read_session(path)
+    assert replayed.outcome == "completed", replayed.end_metadata
+    poses = [m for m in replayed.messages() if m.key == "lfd/master/right/measured_cp"]
+    assert len(poses) > 500 and all(isinstance(decode(m.payload).tick, int) for m in poses)
 
 
 def test_a_participant_that_stops_answering_ends_the_launch(tmp_path: Path) -> None:
