@@ -6,8 +6,9 @@
 
 Knows the loop benchmark (lateness p50/p99 per configuration, alone and beside a second
 1 kHz loop, against the 50 us aim), the teleoperation benchmark (latency per stage against
-the 2 ms aim) and the soak (``tools/bench_soak.py``: lateness and missed deadlines per loop,
-memory per node at the start and the end); writes ``<json stem>.png`` for each.
+the 2 ms aim), the soak (``tools/bench_soak.py``: lateness and missed deadlines per loop,
+memory per node at the start and the end) and the sim clock (``tools/bench_simclock.py``:
+realtime factor per run, CPU per tick per node); writes ``<json stem>.png`` for each.
 
 ``--compare BEFORE.json AFTER.json [...] --out FIG.png`` draws the latency distributions of
 several teleoperation runs over each other (one panel per stage: the share of samples at or
@@ -48,11 +49,13 @@ def _save(plt: Any, fig: Any, path: Path) -> Path:
 
 
 def kind_of(report: dict[str, Any]) -> str:
-    """``"loop"``, ``"teleop"`` or ``"soak"``; ValueError for any other report."""
+    """``"loop"``, ``"teleop"``, ``"soak"`` or ``"simclock"``; ValueError for any other."""
     if report.get("benchmark") == "teleop" or "latency_us" in report:
         return "teleop"
     if report.get("benchmark") == "soak" and "loops" in report:
         return "soak"
+    if report.get("benchmark") == "simclock" and "results" in report:
+        return "simclock"
     if "recommendation" in report and "results" in report:
         return "loop"
     raise ValueError(
@@ -149,6 +152,37 @@ def distribution(report: dict[str, Any], stage: str) -> tuple[list[float], list[
     return [v for v, _ in kept], [q for _, q in kept]
 
 
+def plot_simclock(report: dict[str, Any], path: Path) -> Path:
+    """The sim clock (``tools/bench_simclock.py``): the realtime factor of every run, and each
+    node's CPU per tick (process, with its main thread's part) per run."""
+    plt = _pyplot()
+    runs = report["results"]
+    names = list(runs)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(max(9, 2.2 * len(names)), 4.5))
+    ax1.bar(names, [runs[n]["realtime_factor"] or 0 for n in names], color="tab:blue")
+    ax1.axhline(1.0, color="gray", linestyle="--", linewidth=1, label="real time")
+    ax1.set_yscale("log")
+    ax1.set_ylabel("simulated s per wall s (log)")
+    ax1.set_title("realtime factor (as fast as possible)")
+    ax1.legend()
+    nodes = list(dict.fromkeys(k for n in names for k in runs[n]["nodes"]))
+    width = 0.8 / max(len(nodes), 1)
+    for i, node in enumerate(nodes):
+        xs = [j + (i - len(nodes) / 2 + 0.5) * width for j in range(len(names))]
+        cpu = [runs[n]["nodes"].get(node, {}).get("cpu_us_per_tick", 0) for n in names]
+        main = [runs[n]["nodes"].get(node, {}).get("main_cpu_us_per_tick", 0) for n in names]
+        bars = ax2.bar(xs, cpu, width, label=node, alpha=0.5)
+        ax2.bar(xs, main, width, color=bars.patches[0].get_facecolor(), alpha=1.0)
+    ax2.set_xticks(range(len(names)), names)
+    ax2.set_ylabel("CPU per tick (us); dark: main thread")
+    ax2.set_title("CPU per tick and node")
+    ax2.legend(fontsize=8)
+    probe = report.get("machine", {}).get("speed_probe", {})
+    if probe:
+        fig.suptitle(f"speed probe: python loop {probe.get('python_loop_ns', 0):.0f} ns")
+    return _save(plt, fig, path)
+
+
 def plot_compare(reports: list[dict[str, Any]], labels: list[str], path: Path) -> Path:
     """Latency distributions of several teleoperation runs, one panel per stage."""
     plt = _pyplot()
@@ -201,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"plot_bench: {path}: {exc}", file=sys.stderr)
             status = 2
             continue
-        plot = {"loop": plot_loop, "teleop": plot_teleop, "soak": plot_soak}[kind]
+        plots = {"loop": plot_loop, "teleop": plot_teleop, "soak": plot_soak}
+        plot = {**plots, "simclock": plot_simclock}[kind]
         print(f"wrote {plot(report, args.out / f'{path.stem}.png')}")
     return status
 
