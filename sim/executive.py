@@ -467,20 +467,12 @@ class ExecutiveNode(Node):
                 raise Halted(f"executive stopped ({self.stop_reason})")
             if self.now_ns() > deadline:
                 raise RuntimeError(f"{what} within {timeout_s:.1f} s")
-            self._pass_time()
+            self.sleep(POLL_S)  # simulated time: the clock waits while the executive waits
 
     def _sleep(self, seconds: float) -> None:
         end = self.now_ns() + int(seconds * 1e9)
         while self.now_ns() < end and not self.stopping.is_set():
             self._pump()
-            self._pass_time()
-
-    def _pass_time(self) -> None:
-        """Let time pass: POLL_S of wall time, or of simulated time (the executive then
-        answers every exchange, and the clock waits while it waits for a plan)."""
-        if self.sim is None:
-            time.sleep(POLL_S)
-        else:
             self.sleep(POLL_S)
 
     def _pump(self) -> None:

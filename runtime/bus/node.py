@@ -623,6 +623,7 @@ class Inbox(_Queue[M]):
     def __init__(self, key: str, msg_type: type[M], mode: str, stopping: threading.Event) -> None:
         super().__init__(mode, stopping)
         self.key = key
+        self.exprs = (key,)
         self.msg_type = msg_type
 
 

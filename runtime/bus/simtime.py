@@ -37,7 +37,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import msgspec
@@ -139,7 +139,7 @@ class SimTime:
         self._acks: dict[str, ClockAck] = {}
         self._t0: int | None = None  # exchange being run
         self._next: int | None = None  # participant: the exchange it expects
-        self._last_ack: ClockAck | None = None
+        self._last: Clock | ClockAck | None = None  # the last sent, repeated when lost
         self._left: set[str] = set()
         self._owner_stopped = False
         self._outbox: list[tuple[Any, bytes]] = []  # puts of this exchange, sent at its end
@@ -157,6 +157,10 @@ class SimTime:
     def now_ns(self) -> int:
         """Simulated time of the current tick (ns)."""
         return self.tick * self.step_ns
+
+    def _in_tick(self) -> bool:
+        """Whether the caller runs a tick on the clock's thread."""
+        return self._active and threading.get_ident() == self._thread
 
     def note(self, key: str, seq: int) -> tuple[int | None, int | None]:
         """A publication: ``(tick, stamp_ns)``.
@@ -177,7 +181,7 @@ class SimTime:
         exchange's messages leave together: Zenoh then batches them, and each receiver
         wakes once per exchange instead of once per message. Nobody may see them sooner
         anyway (they are delivered one exchange later). False outside a tick."""
-        if self._active and threading.get_ident() == self._thread:
+        if self._in_tick():
             self._outbox.append((publisher, payload))
             return True
         return False
@@ -192,7 +196,7 @@ class SimTime:
         """A recorded payload put again during a tick: with this tick and its time as
         ``stamp_ns`` (and in the answer); its other fields as recorded. Outside a tick, or a
         payload that does not decode, it goes out unchanged."""
-        if not (self._active and threading.get_ident() == self._thread):
+        if not self._in_tick():
             return payload
         try:
             msg = decode(payload)
@@ -221,9 +225,7 @@ class SimTime:
         if found is None:
             target = zenoh.KeyExpr(key)
             found = [
-                i
-                for i in self._gated
-                if any(zenoh.KeyExpr(e).intersects(target) for e in getattr(i, "exprs", (i.key,)))
+                i for i in self._gated if any(zenoh.KeyExpr(e).intersects(target) for e in i.exprs)
             ]
             self._matches[key] = found
         return found
@@ -320,18 +322,16 @@ class SimTime:
             self.cond.notify_all()
 
     def _put(self, msg: Clock | ClockAck) -> None:
-        stamped = msg.stamped(self._seq, self.now_ns())
+        """Stamp and send a message of the protocol; it is kept as the one to repeat."""
+        self._last = msg.stamped(self._seq, self.now_ns())
         self._seq += 1
-        self._clock_pub.put(encode(stamped))
+        self._clock_pub.put(encode(self._last))
 
     # ------------------------------------------------------------------ the ticks
 
-    def ticks(
-        self, divisor: int = 1, on_tick: Callable[[int], None] | None = None
-    ) -> Iterator[TickInfo]:
+    def ticks(self, divisor: int = 1) -> Iterator[TickInfo]:
         """Run the clock; yield every ``divisor``-th tick (the caller's body runs there).
 
-        ``on_tick(t)`` is called on every tick (yielded or not), after the release.
         Returns when the node stops. Raises :class:`SimClockError` when the guard runs out.
         """
         # The GIL comes back from the subscription threads within 0.1 ms instead of 5 ms:
@@ -340,7 +340,7 @@ class SimTime:
         run = self._owner_exchanges if self.is_owner else self._participant_exchanges
         try:
             for clock in run():
-                yield from self._run_exchange(clock, divisor, on_tick)
+                yield from self._run_exchange(clock, divisor)
                 if self._stopping.is_set():
                     break
                 if not self.is_owner:
@@ -349,9 +349,7 @@ class SimTime:
             self._active = False
             self._farewell()
 
-    def _run_exchange(
-        self, clock: Clock, divisor: int, on_tick: Callable[[int], None] | None
-    ) -> Iterator[TickInfo]:
+    def _run_exchange(self, clock: Clock, divisor: int) -> Iterator[TickInfo]:
         if self.step_ns == 0 or self.n == 0:  # a client: the clock's own step and exchange
             self.step_ns, self.n = clock.step_ns, clock.n_ticks
         self._order = {entry: i for i, entry in enumerate(clock.manifest)}
@@ -364,8 +362,6 @@ class SimTime:
             self.tick = t
             self._release(t)
             self._active = True
-            if on_tick is not None:
-                on_tick(t)
             if t % divisor == 0:
                 now = t * self.step_ns
                 yield TickInfo(t // divisor, now, now, 0, divisor * self.step_ns, False, 0)
@@ -427,8 +423,8 @@ class SimTime:
             return False
         if self._next is None or tick == self._next:
             return True
-        if tick < self._next and self._last_ack is not None and self._last_ack.tick == tick:
-            self._clock_pub.put(encode(self._last_ack))  # our answer was lost: again
+        if tick < self._next and self._last is not None and self._last.tick == tick:
+            self._clock_pub.put(encode(self._last))  # our answer was lost: again
             return False
         if tick < self._next:
             return False
@@ -438,13 +434,11 @@ class SimTime:
         )
 
     def _answer(self, clock: Clock) -> None:
-        ack = ClockAck(
-            node=self.name, tick=clock.tick, n_ticks=clock.n_ticks, published=self._published
+        self._put(
+            ClockAck(
+                node=self.name, tick=clock.tick, n_ticks=clock.n_ticks, published=self._published
+            )
         )
-        ack = ack.stamped(self._seq, self.now_ns())
-        self._seq += 1
-        self._last_ack = ack
-        self._clock_pub.put(encode(ack))
 
     def _farewell(self) -> None:
         """The owner's last Clock (``stopped``), or a participant's leaving answer."""
@@ -526,8 +520,8 @@ class SimTime:
                         f"{self.name}: sim clock: {', '.join(missing)} did not answer tick "
                         f"{clock.tick} within guard_s {self.spec.guard_s:g} s (wall clock)"
                     )
-                if now >= next_put:
-                    self._clock_pub.put(encode(clock.stamped(self._seq - 1, self.now_ns())))
+                if now >= next_put and self._last is not None:
+                    self._clock_pub.put(encode(self._last))  # this exchange's Clock, again
                     next_put = now + RESEND_S
                 self.cond.wait(_POLL_S)
             parts = {

@@ -276,8 +276,14 @@ class RecorderNode(Node):
             self._open(p.session_file.format(**_PATTERN_FIELDS), mode="session")
         if self.sim is not None:
             self._run_sim(self.sim)
-            return
-        wake_s = min(0.02, p.flush_interval_s / 2)
+        else:
+            self._run_wall()
+        self._handle(self._collect(0.0))
+        self._close("stopped", f"recorder stopped ({self.stop_reason or 'requested'})")
+
+    def _run_wall(self) -> None:
+        """Real time: batches as they come, the recorder's own stalls noted."""
+        wake_s = min(0.02, self.params.flush_interval_s / 2)
         last_ns = time.monotonic_ns()
         while not self.stopping.is_set():
             batch = self._collect(wake_s)
@@ -290,12 +296,11 @@ class RecorderNode(Node):
             self._expire_stall()
             if self.writer is not None:
                 self.writer.maybe_flush()
-        self._handle(self._collect(0.0))
-        self._close("stopped", f"recorder stopped ({self.stop_reason or 'requested'})")
 
     def _run_sim(self, sim: SimTime) -> None:
         """Simulated time: write what each exchange delivered (log time = its tick's time);
-        at the end what is still held too. No stall can hide a message: the clock waits."""
+        at the end, release what is still held. No stall can hide a message: the clock
+        waits."""
         for _tick in sim.ticks(sim.n):
             batch = self.inbox.drain()
             if batch:
@@ -303,8 +308,6 @@ class RecorderNode(Node):
             if self.writer is not None:
                 self.writer.maybe_flush()
         sim.release_all()
-        self._handle(self.inbox.drain())
-        self._close("stopped", f"recorder stopped ({self.stop_reason or 'requested'})")
 
     def teardown(self) -> None:
         """Close a file left open by a failure in :meth:`run`; give the folder up."""
